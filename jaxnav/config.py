@@ -1,0 +1,131 @@
+"""Frozen configuration dataclasses; every number of SPEC.md lives here, nowhere else.
+
+Fields that fix array shapes (beam count, robot radius via the collision window, knowledge cell
+size) are static: changing them recompiles. Values one may want to randomise are copied into
+`EnvParams` by `make_env` and traced.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+MAP_SCHEDULES = ("per-robot", "global")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Simulator, sensor, episode and reward settings (SPEC §2-§6)."""
+
+    # --- robot and kinematics (SPEC §2) ---
+    radius: float = 0.175
+    """Robot disc radius in metres."""
+    control_dt: float = 0.5
+    """Seconds per control step (one `env.step`)."""
+    max_substep_dt: float = 0.1
+    """Longest integration sub-step in seconds; collision and goal are checked after each."""
+    v_max: float = 0.5
+    """Largest linear velocity command in m/s (the smallest is 0)."""
+    w_max: float = 1.0
+    """Largest angular velocity command magnitude in rad/s."""
+
+    # --- LiDAR (SPEC §3) ---
+    num_beams: int = 684
+    """Beams per scan, spread evenly over `fov_deg` with both ends included; beam 0 rightmost."""
+    fov_deg: float = 270.0
+    """Field of view in degrees, centred on the heading."""
+    max_range: float = 20.0
+    """LiDAR range in metres; beams without a hit read this value."""
+    range_noise: float = 0.004
+    """Half-width in metres of the uniform per-beam noise (only applied when a key is given)."""
+    beam_group: int = 12
+    """Consecutive beams whose minimum forms one observation value (684 / 12 = 57)."""
+    lidar_max_iters: int = 96
+    """Iteration cap of the ray marcher (empty-space jumps plus exact cell steps)."""
+
+    # --- episode (SPEC §4) ---
+    goal_radius: float = 0.5
+    """Success when the distance to the goal is at most this, in metres (d_min)."""
+    max_steps: int = 500
+    """Steps before timeout (1500 in evaluation)."""
+    spawn_margin: float = 0.1
+    """Extra clearance in metres beyond the radius for sampled starts and goals."""
+    min_goal_distance: float = 1.0
+    """Smallest start-goal distance in metres."""
+
+    # --- information gain (SPEC §5) ---
+    knowledge_cell: float = 0.5
+    """Cell size in metres of the per-robot known-cell grid used for the gain G."""
+
+    # --- maps (SPEC §7) ---
+    map_schedule: str = "per-robot"
+    """`per-robot`: each robot redraws its map after `map_switch_episodes` of its own episodes;
+    `global`: every robot takes a newly drawn map each time the total episode count passes a
+    multiple of `map_switch_episodes` (handled by the batched wrapper)."""
+    map_switch_episodes: int = 500
+    """Episodes between map changes."""
+
+    # --- reward (SPEC §6) ---
+    reward: str = "ours"
+    """Registered reward strategy name: ours, cimurs, cimurs_code, hu, grando, or a user's own."""
+    reward_constants: tuple[tuple[str, float], ...] = ()
+    """Overrides of the strategy's constants, as (name, value) pairs."""
+
+    exact_final_obs: bool = False
+    """If True, terminal steps scan twice so `info["final_obs"]` (and the rewards of truncated
+    timeouts) use a scan at the terminal pose; if False the terminal observation's LiDAR part is
+    the last scan before the final move (one scan per step, faster)."""
+
+    def __post_init__(self) -> None:
+        errors = []
+        positive = (
+            "radius control_dt max_substep_dt v_max w_max max_range fov_deg goal_radius "
+            "knowledge_cell min_goal_distance"
+        ).split()
+        for name in positive:
+            if not getattr(self, name) > 0:
+                errors.append(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("num_beams", "beam_group", "max_steps", "map_switch_episodes", "lidar_max_iters"):
+            if int(getattr(self, name)) < 1:
+                errors.append(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.num_beams % max(self.beam_group, 1):
+            errors.append(
+                f"num_beams ({self.num_beams}) must be a multiple of beam_group ({self.beam_group})"
+            )
+        if self.range_noise < 0:
+            errors.append(f"range_noise must be >= 0, got {self.range_noise!r}")
+        if self.spawn_margin < 0:
+            errors.append(f"spawn_margin must be >= 0, got {self.spawn_margin!r}")
+        if self.map_schedule not in MAP_SCHEDULES:
+            errors.append(f"map_schedule must be one of {MAP_SCHEDULES}, got {self.map_schedule!r}")
+        if errors:
+            raise ValueError("invalid EnvConfig: " + "; ".join(errors))
+
+    @property
+    def num_groups(self) -> int:
+        """Number of decimated LiDAR values in the observation (57)."""
+        return self.num_beams // self.beam_group
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation length: goal distance, bearing, v, omega, then the group minima (61)."""
+        return 4 + self.num_groups
+
+    @property
+    def num_substeps(self) -> int:
+        """Integration sub-steps per control step."""
+        return max(1, math.ceil(self.control_dt / self.max_substep_dt - 1e-9))
+
+    def replace(self, **changes) -> EnvConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def reward_constants(**constants: float) -> tuple[tuple[str, float], ...]:
+    """Pack keyword overrides into the hashable form `EnvConfig.reward_constants` stores."""
+    return tuple(sorted((k, float(v)) for k, v in constants.items()))
+
+
+EVAL_ENV = EnvConfig(max_steps=1500)
+"""The evaluation protocol's environment: the training defaults with a 1500-step timeout."""
