@@ -41,8 +41,9 @@ class EnvConfig:
     """Half-width in metres of the uniform per-beam noise (only applied when a key is given)."""
     beam_group: int = 12
     """Consecutive beams whose minimum forms one observation value (684 / 12 = 57)."""
-    lidar_max_iters: int = 96
-    """Iteration cap of the ray marcher (empty-space jumps plus exact cell steps)."""
+    lidar_schedule: tuple[tuple[int, float], ...] = ((16, 1.0), (24, 1 / 6), (64, 1 / 32))
+    """Ray-marcher phases as (iterations, fraction of beams): each phase marches at most that
+    fraction of the beams, chosen among the unfinished ones (see `jaxnav.sim.lidar`)."""
 
     # --- episode (SPEC §4) ---
     goal_radius: float = 0.5
@@ -86,12 +87,19 @@ class EnvConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 errors.append(f"{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("num_beams", "beam_group", "max_steps", "map_switch_episodes", "lidar_max_iters"):
+        for name in ("num_beams", "beam_group", "max_steps", "map_switch_episodes"):
             if int(getattr(self, name)) < 1:
                 errors.append(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if self.num_beams % max(self.beam_group, 1):
             errors.append(
                 f"num_beams ({self.num_beams}) must be a multiple of beam_group ({self.beam_group})"
+            )
+        if not self.lidar_schedule or any(
+            int(n) < 1 or not 0 < f <= 1 for n, f in self.lidar_schedule
+        ):
+            errors.append(
+                "lidar_schedule must be non-empty (iterations >= 1, fraction in (0, 1]), "
+                f"got {self.lidar_schedule!r}"
             )
         if self.range_noise < 0:
             errors.append(f"range_noise must be >= 0, got {self.range_noise!r}")

@@ -1,0 +1,316 @@
+"""NavEnv: the functional navigation environment (gymnax style: state and params passed in).
+
+One robot per call; `jax.vmap` (or `batch_reset` / `batch_step`) runs many in lockstep. A step
+moves the robot, decides the outcome, auto-resets finished robots by a leaf-wise select, and
+then takes ONE LiDAR scan and one knowledge update at the resulting pose (so a reset robot's
+scan seeds its fresh grid).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxnav.config import EnvConfig
+from jaxnav.mapbank import MapBank, as_bank, collision_window
+from jaxnav.rewards import RewardInputs, get_reward
+from jaxnav.sim.kinematics import move, wrap_angle
+from jaxnav.sim.knowledge import make_knowledge_grid, update_knowledge
+from jaxnav.sim.lidar import decimate, scan_bank
+from jaxnav.sim.spawn import sample_start_goal
+
+
+@struct.dataclass
+class EnvParams:
+    """Traced environment parameters (vmappable); the maps live here too."""
+
+    bank: MapBank  # the maps robots are drawn onto
+    v_max: jax.Array  # [] m/s, largest linear velocity command
+    w_max: jax.Array  # [] rad/s, largest angular velocity magnitude
+    goal_radius: jax.Array  # [] metres, success distance d_min
+    range_noise: jax.Array  # [] metres, half-width of uniform range noise
+    max_steps: jax.Array  # [] int32 steps before timeout
+
+
+@struct.dataclass
+class EnvState:
+    """One robot's episode state."""
+
+    pose: jax.Array  # [3] (x m, y m, theta rad) world frame
+    goal: jax.Array  # [2] (x, y) metres
+    velocity: jax.Array  # [2] (v m/s, omega rad/s) measured = last command
+    map_id: jax.Array  # [] int32 index into params.bank
+    steps: jax.Array  # [] int32 steps taken in this episode
+    known: jax.Array  # [rows, cols] bool known-cell grid (KnowledgeGrid.shape)
+    lidar_min: jax.Array  # [57] normalised group minima of the last scan
+    episodes_on_map: jax.Array  # [] int32 episodes this robot finished on its current map
+    next_map_id: jax.Array  # [] int32 map for the next reset under the `global` schedule
+    total_episodes: jax.Array  # [] int32 episodes finished by all robots (global schedule)
+
+
+class NavEnv:
+    """Differential-drive LiDAR navigation on a bank of occupancy maps."""
+
+    def __init__(self, cfg: EnvConfig, bank: MapBank):
+        self.cfg = cfg
+        self.bank = bank
+        min_res = float(jnp.min(bank.resolution))
+        self.window = collision_window(cfg.radius, min_res)
+        if bank.pad < math.ceil(cfg.radius / min_res) + 1:
+            raise ValueError(
+                f"map bank border ({bank.pad} cells) is too thin for radius {cfg.radius} m; "
+                "build the bank with the same radius as the EnvConfig"
+            )
+        self.knowledge = make_knowledge_grid(bank, cfg)
+        self.reward_fn = get_reward(cfg.reward, **dict(cfg.reward_constants))
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation length (61 by default)."""
+        return self.cfg.obs_dim
+
+    def default_params(self) -> EnvParams:
+        """Parameters from the config."""
+        c = self.cfg
+        f = lambda v: jnp.asarray(v, jnp.float32)
+        return EnvParams(
+            bank=self.bank,
+            v_max=f(c.v_max),
+            w_max=f(c.w_max),
+            goal_radius=f(c.goal_radius),
+            range_noise=f(c.range_noise),
+            max_steps=jnp.asarray(c.max_steps, jnp.int32),
+        )
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The 61-value observation of SPEC §4 for a state (uses its stored scan)."""
+        return self._observe(state.pose, state.goal, state.velocity, state.lidar_min, params)
+
+    def _observe(self, pose, goal, velocity, lidar_min, params) -> jax.Array:
+        rng = self.cfg.max_range
+        delta = goal - pose[:2]
+        dist = jnp.linalg.norm(delta)
+        bearing = wrap_angle(jnp.arctan2(delta[1], delta[0]) - pose[2])
+        head = jnp.stack(
+            [
+                jnp.minimum(dist, rng) / rng,
+                bearing / jnp.pi,
+                velocity[0] / params.v_max,
+                velocity[1] / params.w_max,
+            ]
+        )
+        return jnp.concatenate([head, lidar_min]).astype(jnp.float32)
+
+    def _scan(self, key, params, map_id, pose) -> jax.Array:
+        return scan_bank(params.bank, map_id, pose, self.cfg, key, noise=params.range_noise)
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self, key: jax.Array, params: EnvParams, map_id: jax.Array | None = None
+    ) -> tuple[jax.Array, EnvState]:
+        """Start an episode on `map_id` (drawn uniformly if None) at a sampled start/goal."""
+        k_map, k_spawn, k_scan = jax.random.split(key, 3)
+        if map_id is None:
+            map_id = jax.random.randint(k_map, (), 0, params.bank.num_maps)
+        map_id = jnp.asarray(map_id, jnp.int32)
+        pose, goal = sample_start_goal(k_spawn, params.bank, map_id, self.cfg.min_goal_distance)
+        return self.reset_to(k_scan, params, map_id, pose, goal)
+
+    def reset_to(
+        self, key: jax.Array, params: EnvParams, map_id, pose, goal
+    ) -> tuple[jax.Array, EnvState]:
+        """Start an episode at a given pose (x, y, theta) and goal (x, y) on `map_id`."""
+        map_id = jnp.asarray(map_id, jnp.int32)
+        zero_i = jnp.zeros((), jnp.int32)
+        state = EnvState(
+            pose=jnp.asarray(pose, jnp.float32),
+            goal=jnp.asarray(goal, jnp.float32),
+            velocity=jnp.zeros(2, jnp.float32),
+            map_id=map_id,
+            steps=zero_i,
+            known=self.knowledge.empty(),
+            lidar_min=jnp.zeros(self.cfg.num_groups, jnp.float32),
+            episodes_on_map=zero_i,
+            next_map_id=map_id,
+            total_episodes=zero_i,
+        )
+        state, _, _ = self._sense(key, state, params)
+        return self.observe(state, params), state
+
+    def _sense(self, key, state: EnvState, params: EnvParams):
+        """Scan at the state's pose and update its grid: (state, ranges [684], gain)."""
+        ranges = self._scan(key, params, state.map_id, state.pose)
+        known, gain = update_knowledge(
+            self.knowledge, state.known, params.bank, state.map_id, state.pose, ranges, self.cfg
+        )
+        state = state.replace(known=known, lidar_min=decimate(ranges, self.cfg))
+        return state, ranges, gain
+
+    # ------------------------------------------------------------------ step
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        """Advance one control step with auto-reset.
+
+        Returns (obs, state, reward, terminated, truncated, info); obs is the next episode's
+        first observation for robots that finished; `info["final_obs"]` is the observation
+        before that reset.
+        """
+        cfg = self.cfg
+        k_reset, k_scan, k_final = jax.random.split(key, 3)
+        action = jnp.stack(
+            [
+                jnp.clip(action[0], 0.0, params.v_max),
+                jnp.clip(action[1], -params.w_max, params.w_max),
+            ]
+        ).astype(jnp.float32)
+        prev_dist = jnp.linalg.norm(state.goal - state.pose[:2])
+        pose, collided, reached = move(
+            params.bank,
+            state.map_id,
+            state.pose,
+            action,
+            state.goal,
+            params.goal_radius,
+            cfg,
+            self.window,
+        )
+        dist = jnp.linalg.norm(state.goal - pose[:2])
+        steps = state.steps + 1
+        timed_out = (steps >= params.max_steps) & ~collided & ~reached
+        done = collided | reached | timed_out
+
+        moved = state.replace(pose=pose, velocity=action, steps=steps)
+        fresh = self._reset_state(k_reset, state, params)
+        nxt = jax.tree_util.tree_map(lambda r, m: jnp.where(done, r, m), fresh, moved)
+        nxt = nxt.replace(
+            total_episodes=state.total_episodes + done.astype(jnp.int32),
+            next_map_id=self._next_global_map(k_reset, state, done, params),
+        )
+        nxt, ranges, gain = self._sense(k_scan, nxt, params)
+
+        if cfg.exact_final_obs:
+            final_ranges = self._scan(k_final, params, state.map_id, pose)
+            final_min = decimate(final_ranges, cfg)
+            final_ranges = jnp.where(done, final_ranges, ranges)
+            final_min = jnp.where(done, final_min, nxt.lidar_min)
+        else:
+            # The terminal pose is not scanned: its LiDAR part is the scan before the move.
+            final_min = jnp.where(done, state.lidar_min, nxt.lidar_min)
+            final_ranges = jnp.where(
+                done, jnp.repeat(state.lidar_min * cfg.max_range, cfg.beam_group), ranges
+            )
+        final_obs = self._observe(pose, state.goal, action, final_min, params)
+        inputs = RewardInputs(
+            distance=dist,
+            prev_distance=prev_dist,
+            gain=jnp.where(done, 0.0, gain),
+            ranges_norm=final_ranges / cfg.max_range,
+            lidar_min=final_min,
+            v=action[0],
+            omega=action[1],
+            collided=collided,
+            reached=reached,
+            timed_out=timed_out,
+        )
+        reward = jnp.asarray(self.reward_fn(inputs), jnp.float32)
+        if self.reward_fn.timeout_is_terminal:
+            terminated, truncated = done, jnp.zeros((), bool)
+        else:
+            terminated, truncated = collided | reached, timed_out
+        info = {
+            "success": reached,
+            "collision": collided,
+            "timeout": timed_out,
+            "gain": inputs.gain,
+            "distance": dist,
+            "final_obs": final_obs,
+            "episode_length": steps,
+            "map_id": state.map_id,
+        }
+        return self.observe(nxt, params), nxt, reward, terminated, truncated, info
+
+    def _reset_state(self, key, state: EnvState, params: EnvParams) -> EnvState:
+        """The state a finished robot restarts from (its grid cleared, not yet scanned)."""
+        k_map, k_spawn = jax.random.split(key)
+        cfg = self.cfg
+        if cfg.map_schedule == "global":
+            map_id = state.next_map_id
+            on_map = jnp.where(map_id == state.map_id, state.episodes_on_map + 1, 0)
+        else:
+            switch = state.episodes_on_map + 1 >= cfg.map_switch_episodes
+            drawn = jax.random.randint(k_map, (), 0, params.bank.num_maps)
+            map_id = jnp.where(switch, drawn, state.map_id)
+            on_map = jnp.where(switch, 0, state.episodes_on_map + 1)
+        pose, goal = sample_start_goal(k_spawn, params.bank, map_id, cfg.min_goal_distance)
+        return state.replace(
+            pose=pose,
+            goal=goal,
+            velocity=jnp.zeros(2, jnp.float32),
+            map_id=map_id.astype(jnp.int32),
+            steps=jnp.zeros((), jnp.int32),
+            known=self.knowledge.empty(),
+            episodes_on_map=on_map.astype(jnp.int32),
+        )
+
+    def _next_global_map(self, key, state: EnvState, done, params: EnvParams) -> jax.Array:
+        """Map for later resets under the global schedule (a fresh draw when a block ends)."""
+        if self.cfg.map_schedule != "global":
+            return state.next_map_id
+        k = self.cfg.map_switch_episodes
+        total = state.total_episodes + done.astype(jnp.int32)
+        crossed = total // k > state.total_episodes // k
+        drawn = jax.random.randint(jax.random.fold_in(key, 1), (), 0, params.bank.num_maps)
+        return jnp.where(crossed, drawn, state.next_map_id).astype(jnp.int32)
+
+    # ------------------------------------------------------------------ batches
+    def batch_reset(
+        self, key: jax.Array, params: EnvParams, num_envs: int
+    ) -> tuple[jax.Array, EnvState]:
+        """Reset `num_envs` robots (all on one drawn map under the global schedule)."""
+        k_map, k_envs = jax.random.split(key)
+        keys = jax.random.split(k_envs, num_envs)
+        if self.cfg.map_schedule == "global":
+            m = jax.random.randint(k_map, (), 0, params.bank.num_maps)
+            ids = jnp.full((num_envs,), m, jnp.int32)
+        else:
+            ids = jax.random.randint(k_map, (num_envs,), 0, params.bank.num_maps)
+        return jax.vmap(self.reset, in_axes=(0, None, 0))(keys, params, ids)
+
+    def batch_step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        """`step` for a batch of robots; keeps the global schedule's shared episode count."""
+        k_map, k_envs = jax.random.split(key)
+        keys = jax.random.split(k_envs, action.shape[0])
+        out = jax.vmap(self.step, in_axes=(0, 0, 0, None))(keys, state, action, params)
+        obs, nxt, reward, terminated, truncated, info = out
+        if self.cfg.map_schedule == "global":
+            done = info["success"] | info["collision"] | info["timeout"]
+            before = state.total_episodes[0]
+            total = before + jnp.sum(done, dtype=jnp.int32)
+            k = self.cfg.map_switch_episodes
+            drawn = jax.random.randint(k_map, (), 0, params.bank.num_maps)
+            nxt_map = jnp.where(total // k > before // k, drawn, state.next_map_id[0])
+            nxt = nxt.replace(
+                total_episodes=jnp.full_like(nxt.total_episodes, total),
+                next_map_id=jnp.full_like(nxt.next_map_id, nxt_map),
+            )
+        return obs, nxt, reward, terminated, truncated, info
+
+
+def make_env(
+    maps: MapBank | Sequence | str, cfg: EnvConfig | None = None, **bank_kwargs
+) -> tuple[NavEnv, EnvParams]:
+    """`env, params = make_env(maps, cfg)` for Maps, YAML paths or a ready MapBank."""
+    cfg = cfg or EnvConfig()
+    bank = as_bank(
+        maps,
+        radius=cfg.radius,
+        spawn_margin=cfg.spawn_margin,
+        min_goal_distance=cfg.min_goal_distance,
+        **bank_kwargs,
+    )
+    env = NavEnv(cfg, bank)
+    return env, env.default_params()

@@ -1,0 +1,1 @@
+"""Pure-functional simulator pieces: kinematics, LiDAR, knowledge grid, spawning."""

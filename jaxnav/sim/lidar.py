@@ -1,0 +1,138 @@
+"""Planar LiDAR by ray marching on the map bank: empty-space jumps plus exact cell steps.
+
+Each iteration every unfinished beam either jumps by the clearance bound stored in its cell
+(safe: no obstacle is that close) or, where that bound is smaller, steps exactly to the cell's
+exit. A beam ends when it enters an occupied cell (range = the exact entry distance) or reaches
+the maximum range, so ranges are exact grid traversals unless the iteration cap cuts a beam
+short (it then reads the distance it reached, a lower bound).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.config import EnvConfig
+from jaxnav.mapbank import MapBank, as_bank
+
+_NUDGE = 1e-3
+"""Cells the marcher looks ahead on each axis to decide which cell a boundary point is in."""
+
+
+def beam_offsets(cfg: EnvConfig) -> np.ndarray:
+    """Beam angles relative to the heading, radians, [num_beams], rightmost first."""
+    half = np.deg2rad(cfg.fov_deg) / 2.0
+    return np.linspace(-half, half, cfg.num_beams).astype(np.float32)
+
+
+def cast_rays(
+    bank: MapBank,
+    map_id: jax.Array,
+    start: jax.Array,
+    angles: jax.Array,
+    max_range: float,
+    schedule: tuple[tuple[int, float], ...],
+) -> jax.Array:
+    """Distances in metres from `start` [2] along world `angles` [B] to the first obstacle.
+
+    `schedule` lists (iterations, fraction of beams): each phase marches that many iterations on
+    at most that fraction of the beams, picked among those still unfinished, so the few beams
+    grazing along walls get many iterations without every beam paying for them.
+    """
+    num = angles.shape[0]
+    t = jnp.zeros_like(angles)
+    done = jnp.zeros(angles.shape, bool)
+    for iters, frac in schedule:
+        k = min(num, max(1, int(round(frac * num))))
+        if k == num:
+            t, done = _march(bank, map_id, start, angles, t, done, max_range, iters)
+            continue
+        (idx,) = jnp.nonzero(~done, size=k, fill_value=num)
+        valid = idx < num
+        sel = jnp.minimum(idx, num - 1)
+        t_sub, done_sub = _march(
+            bank, map_id, start, angles[sel], t[sel], done[sel] | ~valid, max_range, iters
+        )
+        t = t.at[idx].set(t_sub, mode="drop")
+        done = done.at[idx].set(done_sub, mode="drop")
+    return t
+
+
+def _march(bank, map_id, start, angles, t, done, max_range: float, iters: int):
+    """Advance beams (t [B] metres, done [B]) by `iters` jump-or-cell-step iterations.
+
+    Each iteration takes the longest of three safe moves: the clearance jump, the exit of the
+    current cell, and (along the beam's dominant axis) the end of the run of free cells in the
+    current row or column, cut where the beam leaves that row or column.
+    """
+    hp, wp = bank.grid_shape
+    res = bank.resolution[map_id]
+    gx0, gy0 = bank.grid_origin[map_id, 0], bank.grid_origin[map_id, 1]
+    ux, uy = jnp.cos(angles), jnp.sin(angles)
+    along_x = jnp.abs(ux) >= jnp.abs(uy)
+    direction = jnp.where(along_x, jnp.where(ux > 0, 0, 1), jnp.where(uy > 0, 2, 3))
+    table = bank.rays.reshape(-1)
+    base = (map_id * 4 + direction) * (hp * wp)
+    # Work in cells of the padded grid: start (fx0, fy0), distances in cells.
+    fx0 = (start[0] - gx0) / res
+    fy0 = (start[1] - gy0) / res
+    # Look a hair ahead on each axis so a point on a cell boundary counts as the next cell.
+    ahead_x = fx0 + jnp.sign(ux) * _NUDGE
+    ahead_y = fy0 + jnp.sign(uy) * _NUDGE
+    limit = max_range / res
+
+    def body(_, carry):
+        t, done = carry
+        col = jnp.clip(jnp.floor(ahead_x + t * ux), 0, wp - 1)
+        row = jnp.clip(jnp.floor(ahead_y + t * uy), 0, hp - 1)
+        entry = table[base + row.astype(jnp.int32) * wp + col.astype(jnp.int32)].astype(jnp.int32)
+        clear = (entry & 0xFF).astype(jnp.float32)
+        run = (entry >> 8).astype(jnp.float32)
+        hit = clear == 0
+        exit_x = (jnp.where(ux > 0, col + 1.0, col) - fx0) / ux
+        exit_y = (jnp.where(uy > 0, row + 1.0, row) - fy0) / uy
+        run_x = (jnp.where(ux > 0, col + run, col + 1.0 - run) - fx0) / ux
+        run_y = (jnp.where(uy > 0, row + run, row + 1.0 - run) - fy0) / uy
+        run_end = jnp.where(along_x, jnp.minimum(run_x, exit_y), jnp.minimum(run_y, exit_x))
+        t_new = jnp.minimum(jnp.maximum(t + clear - 1.0, run_end), limit)
+        t = jnp.where(done | hit, t, t_new)
+        return t, done | hit | (t >= limit)
+
+    t, done = jax.lax.fori_loop(0, iters, body, (t / res, done))
+    return t * res, done
+
+
+def scan_bank(
+    bank: MapBank,
+    map_id: jax.Array,
+    pose: jax.Array,
+    cfg: EnvConfig,
+    key: jax.Array | None = None,
+    noise: jax.Array | float = None,
+) -> jax.Array:
+    """Ranges [num_beams] in metres from `pose` (x, y, theta) on map `map_id` of the bank."""
+    angles = pose[2] + jnp.asarray(beam_offsets(cfg))
+    ranges = cast_rays(bank, map_id, pose[:2], angles, cfg.max_range, cfg.lidar_schedule)
+    if key is not None:
+        half = cfg.range_noise if noise is None else noise
+        ranges = ranges + jax.random.uniform(key, ranges.shape, minval=-half, maxval=half)
+        ranges = jnp.clip(ranges, 0.0, cfg.max_range)
+    return ranges
+
+
+def lidar_scan(map_, pose, cfg: EnvConfig | None = None, key=None, map_id=0) -> jax.Array:
+    """Ranges [num_beams] in metres for a `Map`, YAML path or `MapBank` at pose (x, y, theta).
+
+    Jittable and vmappable in `pose`, `key` and `map_id` when given a MapBank; noise-free
+    without a key.
+    """
+    cfg = cfg or EnvConfig()
+    bank = as_bank(map_, radius=cfg.radius) if not isinstance(map_, MapBank) else map_
+    return scan_bank(bank, jnp.asarray(map_id, jnp.int32), jnp.asarray(pose, jnp.float32), cfg, key)
+
+
+def decimate(ranges: jax.Array, cfg: EnvConfig) -> jax.Array:
+    """Normalised group minima [..., num_groups] of ranges [..., num_beams] (metres)."""
+    groups = ranges.reshape(*ranges.shape[:-1], cfg.num_groups, cfg.beam_group)
+    return groups.min(axis=-1) / cfg.max_range
