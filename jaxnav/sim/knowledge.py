@@ -1,13 +1,16 @@
 """Per-robot grid of known cells and the information gain G of each scan (SPEC §5).
 
 A coarse cell becomes known when a beam crosses it before (or at) its hit. Instead of walking
-every beam through the grid, each cell in view asks a few beams that point into it whether they
-reach it: the beams nearest to the cell's centre direction and to either side of it. Cells are
-tested all at once, so the cost is a fixed number of gathers per cell, with no loops.
+every beam through the grid, every cell in view is tested at once: the beams whose directions
+fall inside the cell's angular extent are found from its corners, the longest of their ranges is
+read from a sparse max-table in two gathers, and the cell counts as seen when that range
+reaches the cell's entry distance. Cells right beside the sensor count as seen unless they lie
+in the blind sector behind it. Tests bound the error against an exact traversal of every beam.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -19,8 +22,8 @@ from jaxnav.config import EnvConfig
 from jaxnav.mapbank import MapBank
 from jaxnav.sim.kinematics import wrap_angle
 
-SAMPLE_FRACTIONS = (-0.6, 0.0, 0.6)
-"""Beams tested per cell, at these fractions of the cell's angular half-width from its centre."""
+WIDE_EXTENT = math.radians(45.0)
+"""Cells wider than this as seen from the sensor (the few right beside it) skip the beam test."""
 
 
 @dataclass(frozen=True)
@@ -72,7 +75,7 @@ def visible_cells(
     ranges: jax.Array,
     cfg: EnvConfig,
 ) -> tuple[jax.Array, jax.Array]:
-    """Cells of the view block crossed by the scan: (mask [view_shape] bool, block corner (a0, b0))."""
+    """Cells of the view block the scan crosses: (mask [view_shape] bool, block corner (a0, b0))."""
     kc = grid.cell
     x, y, theta = pose[0], pose[1], pose[2]
     ox, oy = bank.origin[map_id, 0], bank.origin[map_id, 1]
@@ -87,38 +90,94 @@ def visible_cells(
     a = (a0 + jnp.arange(va))[:, None].astype(jnp.float32)
     b = (b0 + jnp.arange(vb))[None, :].astype(jnp.float32)
     in_grid = (a >= 0) & (a < n_rows) & (b >= 0) & (b < n_cols)
-    # Cell boxes relative to the sensor.
-    x0 = ox + b * kc - x
-    y0 = oy + a * kc - y
+    # Cell boxes relative to the sensor; the faces that look towards it.
+    x0, y0 = ox + b * kc - x, oy + a * kc - y
     x1, y1 = x0 + kc, y0 + kc
+    x_near = jnp.where(x0 > 0, x0, x1)  # face plane seen along x (if the sensor is not level)
+    y_near = jnp.where(y0 > 0, y0, y1)
+    x_faces = (x0 > 0) | (x1 < 0)
+    y_faces = (y0 > 0) | (y1 < 0)
+    inside = ~x_faces & ~y_faces
+    # Angles of the corners relative to the direction of the cell's centre.
     cx, cy = x0 + 0.5 * kc, y0 + 0.5 * kc
-    rho = jnp.sqrt(cx * cx + cy * cy)
+    rho = jnp.maximum(jnp.sqrt(cx * cx + cy * cy), 1e-6)
+    ucx, ucy = cx / rho, cy / rho
     phi = wrap_angle(jnp.arctan2(cy, cx) - theta)
-    half_width = jnp.arcsin(jnp.minimum(1.0, (kc / math.sqrt(2.0)) / jnp.maximum(rho, 1e-6)))
+
+    def rel(qx, qy):
+        along = ucx * qx + ucy * qy
+        return jnp.arctan((ucx * qy - ucy * qx) / jnp.maximum(along, 1e-3)), along
+
+    (t00, al00), (t10, al10) = rel(x0, y0), rel(x1, y0)
+    (t01, al01), (t11, al11) = rel(x0, y1), rel(x1, y1)
+    corners = (t00, t10, t01, t11)
+    t_xa, t_xb = jnp.where(x0 > 0, t00, t10), jnp.where(x0 > 0, t01, t11)  # the x face's ends
+    t_ya, t_yb = jnp.where(y0 > 0, t00, t01), jnp.where(y0 > 0, t10, t11)  # the y face's ends
+    # Boxes right beside the sensor (a corner not in front of it, or an angular extent over
+    # WIDE_EXTENT) count as seen unless they lie in the blind sector behind it.
+    extent = functools.reduce(jnp.maximum, corners) - functools.reduce(jnp.minimum, corners)
+    beside = (functools.reduce(jnp.minimum, (al00, al10, al01, al11)) <= 1e-3) | (
+        extent > WIDE_EXTENT
+    )
     half_fov = math.radians(cfg.fov_deg) / 2.0
-    spacing = 2.0 * half_fov / (cfg.num_beams - 1)
-    world = theta + jnp.asarray(np.linspace(-half_fov, half_fov, cfg.num_beams), jnp.float32)
-    beam_ux, beam_uy = jnp.cos(world), jnp.sin(world)
-    inside = (x0 <= 0) & (x1 >= 0) & (y0 <= 0) & (y1 >= 0)
-    seen = inside
-    for frac in SAMPLE_FRACTIONS:
-        ang = jnp.clip(phi + frac * half_width, -half_fov, half_fov)
-        k = jnp.clip(jnp.round((ang + half_fov) / spacing), 0, cfg.num_beams - 1).astype(jnp.int32)
-        ux, uy, r = beam_ux[k], beam_uy[k], ranges[k]
-        seen = seen | _ray_reaches_box(ux, uy, r, x0, x1, y0, y1)
+    table = _endpoint_tables(ranges, theta, cfg)
+    seen_x = _face_reached(table, 0, x_near, phi, t_xa, t_xb, cfg)
+    seen_y = _face_reached(table, 1, y_near, phi, t_ya, t_yb, cfg)
+    far_seen = (x_faces & seen_x) | (y_faces & seen_y)
+    near_seen = jnp.abs(phi) <= half_fov + math.pi / 4
+    seen = inside | jnp.where(beside, near_seen, far_seen)
     return seen & in_grid, (a0, b0)
 
 
-def _ray_reaches_box(ux, uy, r, x0, x1, y0, y1) -> jax.Array:
-    """True where a ray from the origin along (ux, uy) enters the box within distance r."""
-    tiny = 1e-12
-    inv_x = 1.0 / jnp.where(jnp.abs(ux) < tiny, tiny, ux)
-    inv_y = 1.0 / jnp.where(jnp.abs(uy) < tiny, tiny, uy)
-    tx0, tx1 = x0 * inv_x, x1 * inv_x
-    ty0, ty1 = y0 * inv_y, y1 * inv_y
-    t_in = jnp.maximum(jnp.maximum(jnp.minimum(tx0, tx1), jnp.minimum(ty0, ty1)), 0.0)
-    t_out = jnp.minimum(jnp.maximum(tx0, tx1), jnp.maximum(ty0, ty1))
-    return (t_in <= t_out) & (t_in <= r)
+def _endpoint_tables(ranges: jax.Array, theta: jax.Array, cfg: EnvConfig) -> jax.Array:
+    """Sparse max-tables [2, levels, n] of how far each beam's end lies along |x| and |y|.
+
+    Every beam aimed at a face travels towards that face's plane, so comparing |end| with
+    |plane| on the face's axis tells whether it got past the plane.
+    """
+    half_fov = math.radians(cfg.fov_deg) / 2.0
+    world = theta + jnp.asarray(np.linspace(-half_fov, half_fov, cfg.num_beams), jnp.float32)
+    spacing = 2.0 * half_fov / (cfg.num_beams - 1)
+    levels = max(1, math.ceil(math.log2(WIDE_EXTENT / spacing + 2)))
+    ends = (jnp.abs(ranges * jnp.cos(world)), jnp.abs(ranges * jnp.sin(world)))
+    return jnp.stack([_max_table(v, levels) for v in ends])
+
+
+def _face_reached(table, axis: int, plane, phi, t_a, t_b, cfg: EnvConfig) -> jax.Array:
+    """Whether a beam aimed between two corners of a face ends beyond the face's plane."""
+    nb = cfg.num_beams
+    half_fov = math.radians(cfg.fov_deg) / 2.0
+    spacing = 2.0 * half_fov / (nb - 1)
+    lo, hi = phi + jnp.minimum(t_a, t_b), phi + jnp.maximum(t_a, t_b)
+    # An extent that crosses +-pi reaches the field of view at one end only; shift it there.
+    shift = jnp.where(lo > half_fov, -2 * jnp.pi, jnp.where(hi < -half_fov, 2 * jnp.pi, 0.0))
+    first = jnp.ceil((lo + shift + half_fov) / spacing)
+    last = jnp.floor((hi + shift + half_fov) / spacing)
+    has_beam = (last >= first) & (last >= 0) & (first <= nb - 1)
+    reach = _interval_max(table, axis, jnp.clip(first, 0, nb - 1), jnp.clip(last, 0, nb - 1))
+    return has_beam & (reach >= jnp.abs(plane))
+
+
+def _max_table(values: jax.Array, num_levels: int) -> jax.Array:
+    """Sparse table [num_levels + 1, n]: entry (l, i) is the max of values[i : i + 2**l]."""
+    levels = [values]
+    for level in range(1, num_levels + 1):
+        prev, shift = levels[-1], 2 ** (level - 1)
+        shifted = jnp.pad(prev[shift:], (0, shift), constant_values=-jnp.inf)
+        levels.append(jnp.maximum(prev, shifted))
+    return jnp.stack(levels)
+
+
+def _interval_max(tables: jax.Array, which, first, last) -> jax.Array:
+    """Max of values[first..last] (inclusive, float indices) of table `which` of `tables`."""
+    _, num_levels, n = tables.shape
+    flat = tables.reshape(-1)
+    length = jnp.maximum(last - first + 1.0, 1.0)
+    level = jnp.minimum(jnp.floor(jnp.log2(length) + 1e-6), num_levels - 1)
+    row = (which * num_levels + level) * n
+    i1 = (row + first).astype(jnp.int32)
+    i2 = (row + last - jnp.exp2(level) + 1.0).astype(jnp.int32)
+    return jnp.maximum(flat[i1], flat[i2])
 
 
 def update_knowledge(
