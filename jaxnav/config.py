@@ -73,6 +73,11 @@ class EnvConfig:
     reward_constants: tuple[tuple[str, float], ...] = ()
     """Overrides of the strategy's constants, as (name, value) pairs."""
 
+    step_chunk: int = -1
+    """Robots stepped together by `batch_step`: chunks of this many run one after the other so
+    their working set stays in the CPU cache (measured faster on CPU); 0 = all at once;
+    -1 = automatic (256 on CPU, all at once on accelerators)."""
+
     exact_final_obs: bool = False
     """If True, terminal steps scan twice so `info["final_obs"]` (and the rewards of truncated
     timeouts) use a scan at the terminal pose; if False the terminal observation's LiDAR part is
@@ -103,6 +108,10 @@ class EnvConfig:
             )
         if self.range_noise < 0:
             errors.append(f"range_noise must be >= 0, got {self.range_noise!r}")
+        if self.step_chunk < -1:
+            errors.append(
+                f"step_chunk must be -1 (auto), 0 (off) or positive, got {self.step_chunk}"
+            )
         if self.spawn_margin < 0:
             errors.append(f"spawn_margin must be >= 0, got {self.spawn_margin!r}")
         if self.map_schedule not in MAP_SCHEDULES:

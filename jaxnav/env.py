@@ -267,6 +267,13 @@ class NavEnv:
         return jnp.where(crossed, drawn, state.next_map_id).astype(jnp.int32)
 
     # ------------------------------------------------------------------ batches
+    def step_chunk(self, num_envs: int) -> int:
+        """Robots per chunk in `batch_step` for `num_envs` robots (0 = one vmap over all)."""
+        chunk = self.cfg.step_chunk
+        if chunk < 0:
+            chunk = 256 if jax.default_backend() == "cpu" else 0
+        return chunk if 0 < chunk < num_envs else 0
+
     def batch_reset(
         self, key: jax.Array, params: EnvParams, num_envs: int
     ) -> tuple[jax.Array, EnvState]:
@@ -283,8 +290,17 @@ class NavEnv:
     def batch_step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """`step` for a batch of robots; keeps the global schedule's shared episode count."""
         k_map, k_envs = jax.random.split(key)
-        keys = jax.random.split(k_envs, action.shape[0])
-        out = jax.vmap(self.step, in_axes=(0, 0, 0, None))(keys, state, action, params)
+        num = action.shape[0]
+        keys = jax.random.split(k_envs, num)
+        chunk = self.step_chunk(num)
+        if chunk:
+            out = jax.lax.map(
+                lambda x: self.step(x[0], x[1], x[2], params),
+                (keys, state, action),
+                batch_size=chunk,
+            )
+        else:
+            out = jax.vmap(self.step, in_axes=(0, 0, 0, None))(keys, state, action, params)
         obs, nxt, reward, terminated, truncated, info = out
         if self.cfg.map_schedule == "global":
             done = info["success"] | info["collision"] | info["timeout"]

@@ -138,9 +138,10 @@ def _endpoint_tables(ranges: jax.Array, theta: jax.Array, cfg: EnvConfig) -> jax
     half_fov = math.radians(cfg.fov_deg) / 2.0
     world = theta + jnp.asarray(np.linspace(-half_fov, half_fov, cfg.num_beams), jnp.float32)
     spacing = 2.0 * half_fov / (cfg.num_beams - 1)
-    levels = max(1, math.ceil(math.log2(WIDE_EXTENT / spacing + 2)))
+    # A face within WIDE_EXTENT spans at most this many beams; two windows of 2**levels cover it.
+    levels = max(1, math.floor(math.log2(WIDE_EXTENT / spacing + 2)))
     ends = (jnp.abs(ranges * jnp.cos(world)), jnp.abs(ranges * jnp.sin(world)))
-    return jnp.stack([_max_table(v, levels) for v in ends])
+    return jnp.concatenate([_max_table(v, levels) for v in ends]).reshape(2, levels + 1, -1)
 
 
 def _face_reached(table, axis: int, plane, phi, t_a, t_b, cfg: EnvConfig) -> jax.Array:
@@ -159,13 +160,15 @@ def _face_reached(table, axis: int, plane, phi, t_a, t_b, cfg: EnvConfig) -> jax
 
 
 def _max_table(values: jax.Array, num_levels: int) -> jax.Array:
-    """Sparse table [num_levels + 1, n]: entry (l, i) is the max of values[i : i + 2**l]."""
+    """Flat sparse table [(num_levels + 1) * n]: entry l*n + i = max(values[i : i + 2**l])."""
     levels = [values]
     for level in range(1, num_levels + 1):
         prev, shift = levels[-1], 2 ** (level - 1)
         shifted = jnp.pad(prev[shift:], (0, shift), constant_values=-jnp.inf)
-        levels.append(jnp.maximum(prev, shifted))
-    return jnp.stack(levels)
+        # The barrier keeps XLA from fusing the levels into one expression that would
+        # recompute every lower level for each entry (2**level times the work).
+        levels.append(jax.lax.optimization_barrier(jnp.maximum(prev, shifted)))
+    return jnp.concatenate(levels)
 
 
 def _interval_max(tables: jax.Array, which, first, last) -> jax.Array:

@@ -30,72 +30,91 @@ def cast_rays(
     bank: MapBank,
     map_id: jax.Array,
     start: jax.Array,
-    angles: jax.Array,
+    heading: jax.Array,
+    offsets: np.ndarray,
     max_range: float,
     schedule: tuple[tuple[int, float], ...],
 ) -> jax.Array:
-    """Distances in metres from `start` [2] along world `angles` [B] to the first obstacle.
+    """Distances in metres from `start` [2] along `heading` + `offsets` [B] to the first obstacle.
 
     `schedule` lists (iterations, fraction of beams): each phase marches that many iterations on
     at most that fraction of the beams, picked among those still unfinished, so the few beams
     grazing along walls get many iterations without every beam paying for them.
     """
-    num = angles.shape[0]
-    t = jnp.zeros_like(angles)
-    done = jnp.zeros(angles.shape, bool)
+    num = offsets.shape[0]
+    cos_off, sin_off = jnp.asarray(np.cos(offsets)), jnp.asarray(np.sin(offsets))
+    rot = (jnp.cos(heading), jnp.sin(heading))
+    t = jnp.zeros(num, jnp.float32)
+    done = jnp.zeros(num, bool)
     for iters, frac in schedule:
         k = min(num, max(1, int(round(frac * num))))
         if k == num:
-            t, done = _march(bank, map_id, start, angles, t, done, max_range, iters)
+            t, done = _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range, iters)
             continue
         (idx,) = jnp.nonzero(~done, size=k, fill_value=num)
         valid = idx < num
         sel = jnp.minimum(idx, num - 1)
         t_sub, done_sub = _march(
-            bank, map_id, start, angles[sel], t[sel], done[sel] | ~valid, max_range, iters
+            bank,
+            map_id,
+            start,
+            rot,
+            cos_off[sel],
+            sin_off[sel],
+            t[sel],
+            done[sel] | ~valid,
+            max_range,
+            iters,
         )
         t = t.at[idx].set(t_sub, mode="drop")
         done = done.at[idx].set(done_sub, mode="drop")
     return t
 
 
-def _march(bank, map_id, start, angles, t, done, max_range: float, iters: int):
+def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float, iters: int):
     """Advance beams (t [B] metres, done [B]) by `iters` jump-or-cell-step iterations.
 
     Each iteration takes the longest of three safe moves: the clearance jump, the exit of the
     current cell, and (along the beam's dominant axis) the end of the run of free cells in the
-    current row or column, cut where the beam leaves that row or column.
+    current row or column, cut where the beam leaves that row or column. Beam directions are
+    rebuilt inside the loop from the heading and the shared beam offsets, so each iteration
+    only streams the beams' distances through memory.
     """
     hp, wp = bank.grid_shape
     res = bank.resolution[map_id]
     gx0, gy0 = bank.grid_origin[map_id, 0], bank.grid_origin[map_id, 1]
-    ux, uy = jnp.cos(angles), jnp.sin(angles)
-    along_x = jnp.abs(ux) >= jnp.abs(uy)
-    direction = jnp.where(along_x, jnp.where(ux > 0, 0, 1), jnp.where(uy > 0, 2, 3))
-    table = bank.rays.reshape(-1)
-    base = (map_id * 4 + direction) * (hp * wp)
+    rays = bank.rays.reshape(-1)
+    plane = hp * wp
     # Work in cells of the padded grid: start (fx0, fy0), distances in cells.
     fx0 = (start[0] - gx0) / res
     fy0 = (start[1] - gy0) / res
-    # Look a hair ahead on each axis so a point on a cell boundary counts as the next cell.
-    ahead_x = fx0 + jnp.sign(ux) * _NUDGE
-    ahead_y = fy0 + jnp.sign(uy) * _NUDGE
     limit = max_range / res
+    tiny = 1e-12
 
     def body(_, carry):
         t, done = carry
-        col = jnp.clip(jnp.floor(ahead_x + t * ux), 0, wp - 1)
-        row = jnp.clip(jnp.floor(ahead_y + t * uy), 0, hp - 1)
-        entry = table[base + row.astype(jnp.int32) * wp + col.astype(jnp.int32)].astype(jnp.int32)
+        ux = rot[0] * cos_off - rot[1] * sin_off
+        uy = rot[1] * cos_off + rot[0] * sin_off
+        along_x = jnp.abs(ux) >= jnp.abs(uy)
+        direction = jnp.where(along_x, jnp.where(ux > 0, 0, 1), jnp.where(uy > 0, 2, 3))
+        # Look a hair ahead on each axis so a point on a cell boundary counts as the next cell.
+        col = jnp.clip(jnp.floor(fx0 + t * ux + jnp.sign(ux) * _NUDGE), 0, wp - 1)
+        row = jnp.clip(jnp.floor(fy0 + t * uy + jnp.sign(uy) * _NUDGE), 0, hp - 1)
+        index = (
+            (map_id * 4 + direction) * plane + row.astype(jnp.int32) * wp + col.astype(jnp.int32)
+        )
+        entry = rays[index].astype(jnp.int32)
         clear = (entry & 0xFF).astype(jnp.float32)
         run = (entry >> 8).astype(jnp.float32)
-        hit = clear == 0
-        exit_x = (jnp.where(ux > 0, col + 1.0, col) - fx0) / ux
-        exit_y = (jnp.where(uy > 0, row + 1.0, row) - fy0) / uy
-        run_x = (jnp.where(ux > 0, col + run, col + 1.0 - run) - fx0) / ux
-        run_y = (jnp.where(uy > 0, row + run, row + 1.0 - run) - fy0) / uy
-        run_end = jnp.where(along_x, jnp.minimum(run_x, exit_y), jnp.minimum(run_y, exit_x))
+        inv_x = 1.0 / jnp.where(jnp.abs(ux) < tiny, tiny, ux)
+        inv_y = 1.0 / jnp.where(jnp.abs(uy) < tiny, tiny, uy)
+        exit_x = (col + (ux > 0) - fx0) * inv_x
+        exit_y = (row + (uy > 0) - fy0) * inv_y
+        run_x = jnp.minimum(exit_x + (run - 1.0) * jnp.abs(inv_x), exit_y)
+        run_y = jnp.minimum(exit_y + (run - 1.0) * jnp.abs(inv_y), exit_x)
+        run_end = jnp.where(along_x, run_x, run_y)
         t_new = jnp.minimum(jnp.maximum(t + clear - 1.0, run_end), limit)
+        hit = clear == 0
         t = jnp.where(done | hit, t, t_new)
         return t, done | hit | (t >= limit)
 
@@ -112,8 +131,9 @@ def scan_bank(
     noise: jax.Array | float = None,
 ) -> jax.Array:
     """Ranges [num_beams] in metres from `pose` (x, y, theta) on map `map_id` of the bank."""
-    angles = pose[2] + jnp.asarray(beam_offsets(cfg))
-    ranges = cast_rays(bank, map_id, pose[:2], angles, cfg.max_range, cfg.lidar_schedule)
+    ranges = cast_rays(
+        bank, map_id, pose[:2], pose[2], beam_offsets(cfg), cfg.max_range, cfg.lidar_schedule
+    )
     if key is not None:
         half = cfg.range_noise if noise is None else noise
         ranges = ranges + jax.random.uniform(key, ranges.shape, minval=-half, maxval=half)
