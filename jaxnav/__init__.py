@@ -1,28 +1,47 @@
-"""jaxnav: a JAX-vectorised LiDAR navigation simulator and SAC/TD3 training pipeline."""
+"""jaxnav: a JAX-vectorised LiDAR navigation simulator and SAC/TD3 training pipeline.
 
-from jaxnav.config import EVAL_ENV, EnvConfig, reward_constants
-from jaxnav.env import EnvParams, EnvState, NavEnv, make_env
-from jaxnav.mapbank import MapBank
-from jaxnav.maps import Map, MapError, load_map, save_map
-from jaxnav.rewards import RewardInputs, get_reward, register_reward
-from jaxnav.sim.lidar import decimate, lidar_scan
+Names are imported lazily, so `import jaxnav.policy_numpy` works on a robot without JAX.
+"""
 
-__all__ = [
-    "EVAL_ENV",
-    "EnvConfig",
-    "EnvParams",
-    "EnvState",
-    "Map",
-    "MapBank",
-    "MapError",
-    "NavEnv",
-    "RewardInputs",
-    "decimate",
-    "get_reward",
-    "lidar_scan",
-    "load_map",
-    "make_env",
-    "register_reward",
-    "reward_constants",
-    "save_map",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "EVAL_ENV": "jaxnav.config",
+    "EnvConfig": "jaxnav.config",
+    "reward_constants": "jaxnav.config",
+    "EnvParams": "jaxnav.env",
+    "EnvState": "jaxnav.env",
+    "NavEnv": "jaxnav.env",
+    "make_env": "jaxnav.env",
+    "MapBank": "jaxnav.mapbank",
+    "Map": "jaxnav.maps",
+    "MapError": "jaxnav.maps",
+    "load_map": "jaxnav.maps",
+    "save_map": "jaxnav.maps",
+    "RewardInputs": "jaxnav.rewards",
+    "RewardStrategy": "jaxnav.rewards",
+    "available_rewards": "jaxnav.rewards",
+    "get_reward": "jaxnav.rewards",
+    "register_reward": "jaxnav.rewards",
+    "decimate": "jaxnav.sim.lidar",
+    "lidar_scan": "jaxnav.sim.lidar",
+    "NumpyPolicy": "jaxnav.policy_numpy",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name's module on first use."""
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'jaxnav' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

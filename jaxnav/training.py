@@ -1,0 +1,261 @@
+"""The fused training loop: robots act, the simulator steps, transitions enter the device replay
+buffer and gradient updates run, all inside one jitted `lax.scan` per chunk of iterations.
+
+`make_train(cfg)` returns a `Trainer` with `init(key) -> Runner` and a jitted
+`run(runner, n_iters) -> (runner, metrics)`; Python only drives chunks of `run` (logging,
+progress, checkpoints). Metrics are per-iteration arrays [n_iters].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxnav.agents import AgentConfig, make_agent
+from jaxnav.agents.base import Agent, random_actions
+from jaxnav.config import EnvConfig
+from jaxnav.env import EnvParams, EnvState, NavEnv, make_env
+from jaxnav.replay import (
+    ReplayState,
+    replay_add,
+    replay_add_delayed_reward,
+    replay_init,
+    replay_sample,
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run needs besides the maps' contents."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Simulator, sensor, episode and reward settings."""
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    """Learner settings (algorithm, networks, optimiser)."""
+    maps: tuple[str, ...] = ("maps/train_small.yaml",)
+    """Training map YAML files."""
+    num_envs: int = 64
+    """Robots stepping in lockstep."""
+    updates_per_iter: int = 1
+    """Gradient updates after each iteration (one transition per robot)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions (split evenly over the robots)."""
+    warmup_steps: int = 10_000
+    """Transitions collected with uniform random actions before the policy acts and learns."""
+    total_steps: int = 0
+    """Stop after this many transitions (0 = no step limit)."""
+    total_episodes: int = 0
+    """Stop after this many finished episodes (0 = no episode limit)."""
+    delayed_reward: bool | None = None
+    """Spread terminal rewards over the last `delayed_horizon` stored transitions (SPEC §7);
+    None = on for TD3, off for SAC."""
+    delayed_horizon: int = 10
+    """Transitions a terminal reward is spread back over."""
+    seed: int = 0
+    """Seed of every random number in the run."""
+
+    def __post_init__(self) -> None:
+        errors = []
+        for name in ("num_envs", "updates_per_iter", "buffer_size", "delayed_horizon"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                errors.append(f"{name} must be an int >= 1, got {value!r}")
+        for name in ("warmup_steps", "total_steps", "total_episodes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                errors.append(f"{name} must be an int >= 0, got {value!r}")
+        if isinstance(self.buffer_size, int) and isinstance(self.num_envs, int):
+            if self.buffer_size < self.num_envs:
+                errors.append(
+                    f"buffer_size ({self.buffer_size}) must hold at least one transition per "
+                    f"robot (num_envs = {self.num_envs})"
+                )
+            elif self.agent.batch_size > self.buffer_size:
+                errors.append(
+                    f"batch_size ({self.agent.batch_size}) must not exceed buffer_size "
+                    f"({self.buffer_size})"
+                )
+        if not self.maps:
+            errors.append("maps must name at least one map file")
+        if self.agent.v_max != self.env.v_max or self.agent.w_max != self.env.w_max:
+            errors.append(
+                f"agent action bounds (v_max={self.agent.v_max}, w_max={self.agent.w_max}) must "
+                f"equal the env's (v_max={self.env.v_max}, w_max={self.env.w_max})"
+            )
+        if errors:
+            raise ValueError("invalid TrainConfig: " + "; ".join(errors))
+
+    @property
+    def capacity_per_env(self) -> int:
+        """Replay slots per robot."""
+        return max(1, self.buffer_size // self.num_envs)
+
+    @property
+    def use_delayed_reward(self) -> bool:
+        """Whether terminal rewards are spread back (the TD3 default)."""
+        if self.delayed_reward is None:
+            return self.agent.algo == "td3"
+        return self.delayed_reward
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+@struct.dataclass
+class Runner:
+    """The whole carried state of a run (everything `run` needs to continue exactly)."""
+
+    agent: Any  # SACState or TD3State
+    env_state: EnvState  # batched over robots [N, ...]
+    obs: jax.Array  # [N, obs_dim] current observations
+    replay: ReplayState
+    key: jax.Array  # PRNG key carried through the loop
+    iteration: jax.Array  # [] int32 iterations done
+    env_steps: jax.Array  # [] int32 transitions collected
+    episodes: jax.Array  # [] int32 episodes finished
+    episode_return: jax.Array  # [N] float32 return so far of each robot's current episode
+    episode_length: jax.Array  # [N] int32 steps so far of each robot's current episode
+
+
+METRIC_NAMES = (
+    "episodes",
+    "successes",
+    "collisions",
+    "timeouts",
+    "return_sum",
+    "length_sum",
+    "updated",
+)
+"""Per-iteration counters `run` returns besides the learner's losses."""
+
+
+@dataclass(frozen=True)
+class Trainer:
+    """A compiled-once training program for one config."""
+
+    cfg: TrainConfig
+    env: NavEnv
+    params: EnvParams
+    agent: Agent
+    init: Callable[[jax.Array], Runner]
+    run: Callable[[Runner, int], tuple[Runner, dict[str, jax.Array]]]
+    loss_names: tuple[str, ...]
+
+
+def make_train(cfg: TrainConfig, maps=None) -> Trainer:
+    """Build `init` and the jitted `run` for `cfg` (maps: Maps/paths, default `cfg.maps`)."""
+    env, params = make_env(list(maps if maps is not None else cfg.maps), cfg.env)
+    agent = make_agent(cfg.agent)
+    n = cfg.num_envs
+    a_cfg = cfg.agent
+
+    def init(key: jax.Array) -> Runner:
+        k_agent, k_env, k_run = jax.random.split(key, 3)
+        obs, env_state = env.batch_reset(k_env, params, n)
+        runner = Runner(
+            agent=agent.init(k_agent, env.obs_dim),
+            env_state=env_state,
+            obs=obs,
+            replay=replay_init(n, cfg.capacity_per_env, env.obs_dim),
+            key=k_run,
+            iteration=jnp.zeros((), jnp.int32),
+            env_steps=jnp.zeros((), jnp.int32),
+            episodes=jnp.zeros((), jnp.int32),
+            episode_return=jnp.zeros(n, jnp.float32),
+            episode_length=jnp.zeros(n, jnp.int32),
+        )
+        # Targets start equal to the online networks: give every leaf its own buffer so the
+        # whole runner can be donated to `run`.
+        return jax.tree_util.tree_map(jnp.copy, runner)
+
+    def learn(agent_state, replay: ReplayState, key: jax.Array):
+        """`updates_per_iter` gradient updates on fresh samples."""
+
+        def one(state, k):
+            k_sample, k_update = jax.random.split(k)
+            batch = replay_sample(replay, k_sample, a_cfg.batch_size)
+            return agent.update(state, batch, k_update)
+
+        state, losses = jax.lax.scan(one, agent_state, jax.random.split(key, cfg.updates_per_iter))
+        return state, jax.tree_util.tree_map(jnp.mean, losses)
+
+    loss_shapes = jax.eval_shape(
+        lambda: learn(
+            agent.init(jax.random.PRNGKey(0), env.obs_dim),
+            replay_init(n, cfg.capacity_per_env, env.obs_dim),
+            jax.random.PRNGKey(0),
+        )[1]
+    )
+    loss_names = tuple(sorted(loss_shapes))
+
+    def iteration(runner: Runner, _):
+        key, k_act, k_rand, k_step, k_learn = jax.random.split(runner.key, 5)
+        warm = runner.env_steps < cfg.warmup_steps
+        policy_action = agent.act(runner.agent, runner.obs, k_act, False)
+        action = jnp.where(warm, random_actions(k_rand, n, a_cfg.v_max, a_cfg.w_max), policy_action)
+        obs, env_state, reward, terminated, truncated, info = env.batch_step(
+            k_step, runner.env_state, action, params
+        )
+        done = terminated | truncated
+        replay = replay_add(
+            runner.replay, runner.obs, action, reward, info["final_obs"], terminated, done
+        )
+        if cfg.use_delayed_reward:
+            ended = info["success"] | info["collision"]
+            replay = replay_add_delayed_reward(
+                replay, jnp.where(ended, reward, 0.0), cfg.delayed_horizon
+            )
+        env_steps = runner.env_steps + n
+        can_learn = (env_steps >= cfg.warmup_steps) & (env_steps >= a_cfg.batch_size)
+        zero_losses = {k: jnp.zeros((), jnp.float32) for k in loss_names}
+        agent_state, losses = jax.lax.cond(
+            can_learn,
+            lambda: learn(runner.agent, replay, k_learn),
+            lambda: (runner.agent, zero_losses),
+        )
+        ep_return = runner.episode_return + reward
+        ep_length = runner.episode_length + 1
+        metrics = {
+            "episodes": jnp.sum(done, dtype=jnp.int32),
+            "successes": jnp.sum(info["success"], dtype=jnp.int32),
+            "collisions": jnp.sum(info["collision"], dtype=jnp.int32),
+            "timeouts": jnp.sum(info["timeout"], dtype=jnp.int32),
+            "return_sum": jnp.sum(jnp.where(done, ep_return, 0.0)),
+            "length_sum": jnp.sum(jnp.where(done, ep_length, 0), dtype=jnp.int32),
+            "updated": can_learn.astype(jnp.int32),
+            **losses,
+        }
+        runner = Runner(
+            agent=agent_state,
+            env_state=env_state,
+            obs=obs,
+            replay=replay,
+            key=key,
+            iteration=runner.iteration + 1,
+            env_steps=env_steps,
+            episodes=runner.episodes + metrics["episodes"],
+            episode_return=jnp.where(done, 0.0, ep_return),
+            episode_length=jnp.where(done, 0, ep_length),
+        )
+        return runner, metrics
+
+    def run(runner: Runner, n_iters: int):
+        return jax.lax.scan(iteration, runner, None, length=n_iters)
+
+    run_jit = jax.jit(run, static_argnums=1, donate_argnums=0)
+    return Trainer(cfg, env, params, agent, jax.jit(init), run_jit, loss_names)
+
+
+def iterations_for(cfg: TrainConfig) -> int | None:
+    """Iterations the step budget needs (None when only an episode budget is set)."""
+    if cfg.total_steps:
+        return math.ceil(cfg.total_steps / cfg.num_envs)
+    return None
