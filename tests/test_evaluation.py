@@ -1,0 +1,266 @@
+"""Evaluation protocol: exact binomial intervals, keyed trials cycling pairs, scripted policies."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from jaxnav.config import EnvConfig
+from jaxnav.env import make_env
+from jaxnav.evaluation import (
+    CI_LEVELS,
+    check_pairs,
+    clopper_pearson,
+    default_pairs,
+    enclosing_radius,
+    evaluate_policy,
+    pairs_for,
+    rate_record,
+    start_headings,
+    trial_keys,
+)
+from jaxnav.maps import Map, save_map, save_pairs
+
+CFG = EnvConfig(max_steps=250)
+TRIALS = 30
+# 15 hand-made pairs in the middle of the 8x8 m room: a 1 m turning circle never reaches a wall.
+PAIRS = np.array(
+    [
+        [[3.44, 3.77], [4.98, 3.73]],
+        [[4.15, 2.58], [4.76, 4.11]],
+        [[4.75, 3.34], [3.96, 5.44]],
+        [[5.38, 4.67], [4.12, 3.33]],
+        [[2.98, 5.41], [4.05, 2.85]],
+        [[2.62, 4.09], [3.88, 2.69]],
+        [[4.42, 5.06], [4.28, 3.28]],
+        [[2.94, 4.96], [4.55, 4.86]],
+        [[3.07, 4.91], [3.07, 2.74]],
+        [[3.32, 2.52], [4.44, 4.66]],
+        [[5.01, 3.35], [3.15, 4.42]],
+        [[4.92, 5.39], [2.95, 3.95]],
+        [[5.18, 3.77], [4.27, 2.57]],
+        [[5.49, 3.23], [3.27, 2.72]],
+        [[3.27, 4.79], [4.59, 2.89]],
+    ]
+)
+
+
+def open_room(
+    name: str = "open", origin: tuple[float, float] = (0.0, 0.0), cells: int = 160
+) -> Map:
+    """`cells` x `cells` at 0.05 m (8x8 m by default) with one-cell border walls only."""
+    occ = np.zeros((cells, cells), bool)
+    occ[0] = occ[-1] = occ[:, 0] = occ[:, -1] = True
+    return Map(occ, 0.05, origin, name=name)
+
+
+def to_goal(obs: jax.Array) -> jax.Array:
+    """Drive at full speed, turning towards the goal bearing."""
+    bearing = obs[:, 1] * jnp.pi
+    return jnp.stack([jnp.full_like(bearing, 0.5), jnp.clip(2.0 * bearing, -1.0, 1.0)], axis=1)
+
+
+def spin(obs: jax.Array) -> jax.Array:
+    """Turn in place."""
+    return jnp.tile(jnp.array([0.0, 1.0]), (obs.shape[0], 1))
+
+
+def circle(obs: jax.Array) -> jax.Array:
+    """Drive a 2.5 m radius circle."""
+    return jnp.tile(jnp.array([0.5, 0.2]), (obs.shape[0], 1))
+
+
+def straight(obs: jax.Array) -> jax.Array:
+    """Drive straight ahead at full speed."""
+    return jnp.tile(jnp.array([0.5, 0.0]), (obs.shape[0], 1))
+
+
+def check_totals(rec: dict) -> None:
+    """Rates, counts and per-pair counts agree; the record is JSON-able."""
+    n = rec["trials"]
+    assert rec["successes"] + rec["collisions"] + rec["timeouts"] == n
+    assert rec["success_rate"] == rec["successes"] / n
+    assert rec["collision_rate"] == rec["collisions"] / n
+    assert rec["timeout_rate"] == rec["timeouts"] / n
+    for key, field in (("trials", "trials"), ("successes", "successes")):
+        assert sum(p[key] for p in rec["per_pair"]) == rec[field]
+    assert sum(p["collisions"] for p in rec["per_pair"]) == rec["collisions"]
+    assert sum(p["timeouts"] for p in rec["per_pair"]) == rec["timeouts"]
+    assert rec["ci"] == rate_record(rec["successes"], n)["ci"]
+    assert rec["collision_ci"] == rate_record(rec["collisions"], n)["ci"]
+    assert rec["timeout_ci"] == rate_record(rec["timeouts"], n)["ci"]
+    json.dumps({k: v for k, v in rec.items() if k != "paths"})
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def test_clopper_pearson_known_value() -> None:
+    rec = rate_record(182, 200)
+    assert rec["rate"] == pytest.approx(0.91)
+    # The exact 90% interval is [0.86946, 0.94102]; the 95% one is wider.
+    np.testing.assert_allclose(rec["ci"]["0.90"], [0.86946, 0.94102], atol=1e-5)
+    np.testing.assert_allclose(rec["ci"]["0.95"], [0.86149, 0.94579], atol=1e-5)
+    assert set(rec["ci"]) == {"0.90", "0.95", "0.99"}
+
+
+@pytest.mark.parametrize("k, n", [(0, 10), (10, 10), (3, 17), (182, 200), (0, 1), (1, 1)])
+def test_clopper_pearson_matches_scipy_binomtest(k: int, n: int) -> None:
+    for level in CI_LEVELS:
+        ref = binomtest(k, n).proportion_ci(confidence_level=level, method="exact")
+        lo, hi = clopper_pearson(k, n, level)
+        assert lo == pytest.approx(ref.low, abs=1e-6) and hi == pytest.approx(ref.high, abs=1e-6)
+    assert clopper_pearson(0, n)[0] == 0.0 and clopper_pearson(n, n)[1] == 1.0
+
+
+def test_clopper_pearson_rejects_bad_input() -> None:
+    for args in ((3, 2, 0.95), (-1, 5, 0.95), (0, 0, 0.95), (1, 5, 1.0)):
+        with pytest.raises(ValueError):
+            clopper_pearson(*args)
+
+
+def test_enclosing_radius_against_brute_force() -> None:
+    assert enclosing_radius([[1.0, 2.0]] * 5) == 0.0
+    assert enclosing_radius([[0, 0], [3, 4]]) == pytest.approx(2.5)
+    s = 2.0  # equilateral triangle: circumradius s / sqrt(3)
+    tri = [[0, 0], [s, 0], [s / 2, s * math.sqrt(3) / 2]]
+    assert enclosing_radius(tri) == pytest.approx(s / math.sqrt(3))
+    assert enclosing_radius([[0, 0], [1, 0], [2, 0], [4, 0]]) == pytest.approx(2.0)  # collinear
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        pts = rng.normal(size=(9, 2))
+        best = np.inf
+        for i, j in itertools.combinations(range(9), 2):  # circles on two or three points
+            c = (pts[i] + pts[j]) / 2
+            r = np.linalg.norm(pts - c, axis=1).max()
+            best = min(best, r)
+        for i, j, k in itertools.combinations(range(9), 3):
+            a, b, c = pts[i], pts[j], pts[k]
+            d = 2 * ((b - a)[0] * (c - a)[1] - (b - a)[1] * (c - a)[0])
+            if abs(d) < 1e-12:
+                continue
+            b2, c2 = np.sum((b - a) ** 2), np.sum((c - a) ** 2)
+            u = np.array([(c - a)[1] * b2 - (b - a)[1] * c2, (b - a)[0] * c2 - (c - a)[0] * b2])
+            centre = a + u / d
+            best = min(best, np.linalg.norm(pts - centre, axis=1).max())
+        assert enclosing_radius(pts) == pytest.approx(best, rel=1e-9)
+
+
+# --------------------------------------------------------------------------- protocol pieces
+
+
+def test_trial_keys_fold_the_trial_index_and_differ() -> None:
+    keys = np.asarray(trial_keys(7, 20))
+    for t in (0, 5, 19):
+        np.testing.assert_array_equal(keys[t], jax.random.fold_in(jax.random.PRNGKey(7), t))
+    assert len({tuple(k) for k in keys}) == 20
+    heads = np.asarray(start_headings(jnp.asarray(keys)))
+    assert len(np.unique(heads)) == 20 and np.all((heads >= -np.pi) & (heads < np.pi))
+    np.testing.assert_array_equal(np.asarray(trial_keys(7, 5)), keys[:5])  # prefix-stable
+
+
+def test_pairs_file_beside_the_map_else_default_pairs(tmp_path) -> None:
+    room = open_room()
+    yaml_path = save_map(room, tmp_path / "room.yaml")
+    other = open_room("other")
+    env, params = make_env([other, room], CFG)
+    drawn = pairs_for(yaml_path, env, params, map_id=1)
+    assert drawn.shape == (15, 2, 2)
+    np.testing.assert_array_equal(drawn, default_pairs(env, params, 1))
+    assert np.all(np.linalg.norm(drawn[:, 0] - drawn[:, 1], axis=1) >= CFG.min_goal_distance)
+    check_pairs(env, params, 1, drawn, "room")  # starts are collision-free
+    env1, params1 = make_env([room], CFG)  # same map alone in a bank: same pairs
+    np.testing.assert_allclose(default_pairs(env1, params1, 0), drawn, atol=1e-6)
+    save_pairs(tmp_path / "room.pairs.yaml", PAIRS[:4])
+    np.testing.assert_allclose(pairs_for(yaml_path, env, params, map_id=1), PAIRS[:4])
+    with pytest.raises(ValueError, match="overlaps"):
+        check_pairs(env, params, 1, [[[0.1, 4.0], [4.0, 4.0]]], "room")
+
+
+# --------------------------------------------------------------------------- scripted policies
+
+
+def test_driving_at_the_goal_always_succeeds_and_trials_cycle_pairs(tmp_path) -> None:
+    yaml_path = save_map(open_room(), tmp_path / "open.yaml")
+    pairs_file = save_pairs(tmp_path / "open.pairs.yaml", PAIRS)  # found beside the map
+    rec = evaluate_policy(to_goal, [yaml_path], CFG, trials=TRIALS, record_paths=TRIALS)["open"]
+    check_totals(rec)
+    assert rec["pairs_file"] == str(pairs_file) and rec["seed"] == 0
+    assert (rec["trials"], rec["successes"], rec["stuck"]) == (TRIALS, TRIALS, 0)
+    assert rec["ci"]["0.95"] == list(clopper_pearson(TRIALS, TRIALS, 0.95))
+    assert [p["trials"] for p in rec["per_pair"]] == [2] * 15
+    assert [p["successes"] for p in rec["per_pair"]] == [2] * 15
+    np.testing.assert_allclose([p["start"] for p in rec["per_pair"]], PAIRS[:, 0])
+    # Trial t starts at pair t mod 15 with the heading drawn from its own key.
+    paths = rec["paths"]
+    t = np.arange(TRIALS)
+    np.testing.assert_allclose(paths["start"][:, :2], PAIRS[t % 15, 0], atol=1e-5)
+    np.testing.assert_allclose(paths["goal"], PAIRS[t % 15, 1], atol=1e-5)
+    heads = np.asarray(start_headings(trial_keys(0, TRIALS)))
+    np.testing.assert_allclose(paths["start"][:, 2], heads, atol=1e-6)
+    # Recorded paths end within the goal radius at the pre-reset pose; lengths agree.
+    steps = paths["valid"].sum(axis=1) - 1
+    lengths = []
+    for k in range(TRIALS):
+        xy = paths["xy"][k, : steps[k] + 1].astype(np.float64)
+        np.testing.assert_allclose(xy[0], PAIRS[k % 15, 0], atol=1e-5)
+        assert np.linalg.norm(xy[-1] - PAIRS[k % 15, 1]) <= CFG.goal_radius + 1e-5
+        seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        assert np.all(seg <= 0.25 + 1e-5) and seg[-1] > 0  # the final (partial) move counts
+        lengths.append(seg.sum())
+    assert rec["mean_path_length_success"] == pytest.approx(np.mean(lengths), rel=1e-5)
+    assert rec["mean_steps_success"] == pytest.approx(steps.mean())
+    assert paths["outcome"] == ["success"] * TRIALS
+
+
+def test_spinning_in_place_times_out_stuck_on_every_map() -> None:
+    maps = [open_room(), open_room("shifted", origin=(10.0, -3.0))]
+    out = evaluate_policy(spin, maps, CFG, trials=TRIALS, seed=1, pairs=[PAIRS, None])
+    assert list(out) == ["open", "shifted"]
+    for rec in out.values():
+        check_totals(rec)
+        assert (rec["timeouts"], rec["stuck"], rec["successes"]) == (TRIALS, TRIALS, 0)
+        assert rec["mean_steps_success"] is None and rec["mean_path_length_success"] is None
+        assert rec["timeout_ci"]["0.99"][1] == 1.0 and rec["ci"]["0.99"][0] == 0.0
+    starts = np.array([p["start"] for p in out["shifted"]["per_pair"]])  # default pairs
+    assert starts.shape == (15, 2) and out["shifted"]["pairs_file"] is None
+    assert np.all((starts > [10.0, -3.0]) & (starts < [18.0, 5.0]))
+
+
+def test_driving_straight_ahead_hits_the_walls() -> None:
+    rec = evaluate_policy(
+        straight, [open_room()], CFG, trials=TRIALS, seed=0, pairs=[PAIRS], record_paths=TRIALS
+    )["open"]
+    check_totals(rec)
+    # Reference: 0.05 m sub-steps along the start heading; a wall is hit when the 0.175 m disc
+    # touches the one-cell border (centre x or y <= 0.225 or >= 7.775), checked before the goal.
+    heads = np.asarray(start_headings(trial_keys(0, TRIALS)), np.float64)
+    expected, expected_steps = [], []
+    for t in range(TRIALS):
+        start, goal = PAIRS[t % 15]
+        p = start + 0.05 * np.arange(1, 400)[:, None] * [np.cos(heads[t]), np.sin(heads[t])]
+        hit = np.argmax(np.any((p <= 0.225) | (p >= 7.775), axis=1))
+        near = np.linalg.norm(p - goal, axis=1) <= CFG.goal_radius
+        first = np.argmax(near) if near.any() else len(p)
+        expected.append("success" if first < hit else "collision")
+        expected_steps.append(math.ceil((min(first, hit) + 1) / 5))
+    assert rec["paths"]["outcome"] == expected
+    np.testing.assert_array_equal(rec["paths"]["valid"].sum(axis=1) - 1, expected_steps)
+    assert (rec["successes"], rec["collisions"], rec["timeouts"]) == (2, 28, 0)
+    assert [t for t in range(TRIALS) if expected[t] == "success"] == [12, 21]
+    assert rec["stuck"] == 0
+
+
+def test_circling_far_from_one_point_is_a_timeout_but_not_stuck() -> None:
+    # 12x12 m room; from its centre a 2.5 m circle stays inside and never comes near the goals.
+    pairs = [[[6.0, 6.0], g] for g in ([10.5, 10.5], [1.5, 1.5], [1.5, 10.5], [10.5, 1.5])]
+    rec = evaluate_policy(circle, [open_room("big", cells=240)], CFG, trials=8, pairs=[pairs])
+    check_totals(rec["big"])
+    assert (rec["big"]["timeouts"], rec["big"]["stuck"]) == (8, 0)

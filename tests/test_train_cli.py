@@ -1,0 +1,100 @@
+"""`python train.py`: a smoke run writes the run folder; resume is exact; bad flags fail fast."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jaxnav.policy_numpy import NumpyPolicy
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = ["--preset", "smoke", "--log-every", "50", "--checkpoint-every", "50"]
+SMOKE += ["--eval-trials", "15"]
+
+
+def train(*flags: str, check: bool = True) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *flags],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def rows(path: Path) -> list[list[str]]:
+    with path.open() as f:
+        return list(csv.reader(f))
+
+
+def test_smoke_run_writes_the_run_folder_and_resume_is_exact(tmp_path: Path) -> None:
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    train(*SMOKE, "--total-steps", "1600", "--out", str(whole))
+    for name in (
+        "config.json",
+        "metrics.csv",
+        "timing.csv",
+        "actor.npz",
+        "summary.json",
+        "learning_curve.png",
+    ):
+        assert (whole / name).is_file(), name
+    summary = json.loads((whole / "summary.json").read_text())
+    record = summary["eval"]["train_small"]
+    assert record["trials"] == 15
+    assert (
+        record["successes"]
+        + round(record["collision_rate"] * 15)
+        + round(record["timeout_rate"] * 15)
+        == 15
+    )
+    assert summary["devices"] >= 1 and summary["processes"] == 1
+    config = json.loads((whole / "config.json").read_text())
+    assert config["seed"] == 0 and config["train"]["num_envs"] == 8 and config["devices"]
+    policy = NumpyPolicy.load(whole / "actor.npz")
+    assert policy([0.5] * 61).shape == (2,)
+
+    # Half the budget, then resume with the full budget: same parameters, same metrics rows.
+    train(*SMOKE, "--total-steps", "800", "--out", str(part))
+    assert len(rows(part / "metrics.csv")) == 1 + 2
+    train(*SMOKE, "--total-steps", "1600", "--resume", str(part))
+    resumed = json.loads((part / "summary.json").read_text())
+    assert resumed["param_checksum"] == summary["param_checksum"]
+    assert rows(part / "metrics.csv") == rows(whole / "metrics.csv")
+    assert len(rows(whole / "metrics.csv")) == 1 + 4
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--reward", "nope"], "--reward 'nope'"),
+        (["--batch-size", "5000", "--buffer-size", "1000"], "batch_size"),
+        (["--num-envs", "0"], "num_envs"),
+        (["--maps", "maps/missing.yaml"], "does not exist"),
+        (["--total-steps", "0", "--total-episodes", "0"], "--total-steps or --total-episodes"),
+    ],
+)
+def test_bad_flags_fail_before_compiling(tmp_path: Path, flags, message: str) -> None:
+    proc = train("--preset", "smoke", *flags, "--out", str(tmp_path / "r"), check=False)
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert not (tmp_path / "r" / "config.json").exists()
+
+
+def test_resume_refuses_a_different_config(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    train(*SMOKE, "--total-steps", "400", "--out", str(run))
+    proc = train(*SMOKE, "--total-steps", "400", "--seed", "3", "--resume", str(run), check=False)
+    assert proc.returncode == 2 and "seed" in proc.stderr
