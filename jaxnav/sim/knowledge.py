@@ -165,9 +165,7 @@ def _max_table(values: jax.Array, num_levels: int) -> jax.Array:
     for level in range(1, num_levels + 1):
         prev, shift = levels[-1], 2 ** (level - 1)
         shifted = jnp.pad(prev[shift:], (0, shift), constant_values=-jnp.inf)
-        # The barrier keeps XLA from fusing the levels into one expression that would
-        # recompute every lower level for each entry (2**level times the work).
-        levels.append(jax.lax.optimization_barrier(jnp.maximum(prev, shifted)))
+        levels.append(jnp.maximum(prev, shifted))
     return jnp.concatenate(levels)
 
 
