@@ -103,6 +103,12 @@ class Args:
     """Checkpoints kept (older ones are deleted)."""
     light_checkpoints: bool = False
     """Leave the replay buffer out of checkpoints (smaller; resume is then not exact)."""
+    eval_maps: tuple[str, ...] = ()
+    """Held-out maps evaluated during training (generalisation), logged to RUN/eval.csv."""
+    eval_every: int = 0
+    """Iterations between evaluations on --eval-maps (0 = never; rounded to log_every)."""
+    periodic_eval_trials: int = 60
+    """Trials per map in each periodic evaluation (1500-step timeout, deterministic policy)."""
     eval_trials: int | None = None
     """Evaluation trials per training map at the end (deterministic policy, 1500-step timeout;
     200, smoke preset 30)."""
@@ -149,9 +155,12 @@ def build_config(args: Args):
     settings.setdefault("total_episodes", 0)
     if args.reward not in available_rewards():
         raise UsageError(f"--reward {args.reward!r}: expected one of {available_rewards()}")
-    for path in args.maps:
-        if not Path(path).is_file():
-            raise UsageError(f"--maps: map file {path!r} does not exist")
+    for flag, paths in (("--maps", args.maps), ("--eval-maps", args.eval_maps)):
+        for path in paths:
+            if not Path(path).is_file():
+                raise UsageError(f"{flag}: map file {path!r} does not exist")
+    if args.eval_every < 0 or args.periodic_eval_trials < 1:
+        raise UsageError("--eval-every must be >= 0 and --periodic-eval-trials >= 1")
     if not settings["total_steps"] and not settings["total_episodes"]:
         raise UsageError("set --total-steps or --total-episodes (one of them must be > 0)")
     for name in ("log_every", "checkpoint_every", "keep_checkpoints", "eval_trials"):
@@ -254,6 +263,51 @@ def _fmt(value) -> str:
     if isinstance(value, float):
         return repr(round(value, 6))
     return str(value)
+
+
+class PeriodicEval:
+    """Evaluates the current actor on held-out maps every so often; rows go to RUN/eval.csv."""
+
+    COLUMNS = ["iteration", "env_steps", "map", "success_rate", "collision_rate", "timeout_rate"]
+
+    def __init__(self, trainer, args: Args, run_dir: Path, resume_iteration: int | None):
+        import dataclasses as dc
+
+        from jaxnav.config import EVAL_ENV
+        from jaxnav.evaluation import Evaluator
+
+        cfg = dc.replace(trainer.cfg.env, max_steps=EVAL_ENV.max_steps)
+        self.evaluator = Evaluator(
+            trainer.agent.policy, list(args.eval_maps), cfg, args.periodic_eval_trials, seed=0
+        )
+        self.path = run_dir / "eval.csv"
+        kept = []
+        if resume_iteration is not None and self.path.exists():
+            with self.path.open() as f:
+                kept = [r for r in list(csv.reader(f))[1:] if int(r[0]) <= resume_iteration]
+        with self.path.open("w", newline="") as f:
+            csv.writer(f).writerows([self.COLUMNS, *kept])
+
+    def __call__(self, runner) -> dict[str, float]:
+        """Evaluate now; returns {map: success_rate} and appends the rows."""
+        records = self.evaluator(runner.agent.actor_params)
+        with self.path.open("a", newline="") as f:
+            writer = csv.writer(f)
+            for stem, rec in records.items():
+                writer.writerow(
+                    [int(runner.iteration), int(runner.env_steps), stem]
+                    + [_fmt(float(rec[k])) for k in self.COLUMNS[3:]]
+                )
+        return {stem: rec["success_rate"] for stem, rec in records.items()}
+
+
+def tensorboard_writer(run_dir: Path):
+    """A tensorboardX SummaryWriter in RUN/tb when tensorboardX is installed, else None."""
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(run_dir / "tb"))
 
 
 def summarise_chunk(metrics: dict, loss_names, runner) -> dict:
@@ -362,6 +416,12 @@ def train(cfg, args: Args, run_dir: Path) -> int:
             print("train.py: resuming from a light checkpoint (no replay buffer): not exact")
         print(f"train.py: resumed {run_dir} at iteration {int(runner.iteration)}")
     log = MetricsLog(run_dir, columns, keep_rows=keep_rows if keep_rows is not None else 0)
+    periodic = None
+    if args.eval_maps and args.eval_every:
+        resumed_at = int(runner.iteration) if keep_rows is not None else None
+        periodic = PeriodicEval(trainer, args, run_dir, resumed_at)
+    eval_every = math.ceil(args.eval_every / args.log_every) * args.log_every
+    tb = tensorboard_writer(run_dir)
 
     chunk = args.log_every
     ckpt_every = math.ceil(args.checkpoint_every / chunk) * chunk
@@ -393,6 +453,14 @@ def train(cfg, args: Args, run_dir: Path) -> int:
             )
             return 3
         log.append(row, time.time() - start)
+        if tb is not None:
+            for k, v in row.items():
+                if k != "iteration" and isinstance(v, (int, float)) and math.isfinite(v):
+                    tb.add_scalar(k, v, row["env_steps"])
+        if periodic is not None and int(runner.iteration) % eval_every == 0:
+            for stem, rate in periodic(runner).items():
+                if tb is not None:
+                    tb.add_scalar(f"eval/{stem}/success_rate", rate, row["env_steps"])
         bar.update(n if target_iters else row["chunk_episodes"])
         bar.set_postfix(
             ep=row["episodes"],
@@ -404,6 +472,8 @@ def train(cfg, args: Args, run_dir: Path) -> int:
                 int(runner.iteration), runner, _ckpt_meta(runner, log), args.light_checkpoints
             )
     bar.close()
+    if tb is not None:
+        tb.close()
     ckpt.save(int(runner.iteration), runner, _ckpt_meta(runner, log), args.light_checkpoints)
     ckpt.close()
     return finish(cfg, args, run_dir, trainer, runner, export_actor, param_checksum)

@@ -243,12 +243,14 @@ class TrialResults:
 
 
 def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Callable:
-    """Jitted `(params, map_id, starts [T, 2], goals [T, 2], keys [T, 2]) -> device results`."""
+    """Jitted `(params, map_id, starts [T, 2], goals [T, 2], keys [T, 2], policy_params=None)
+    -> device results`; with `policy_params`, the policy is called as `policy_fn(policy_params,
+    obs)`, so new weights reuse the compiled rollout."""
     cfg = env.cfg
     max_steps = int(cfg.max_steps)
     ring_len = STUCK_STEPS + 1
 
-    def rollout(params: EnvParams, map_id, starts, goals, keys):
+    def rollout(params: EnvParams, map_id, starts, goals, keys, policy_params=None):
         n = keys.shape[0]
         r = min(record_paths, n)
         split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
@@ -297,7 +299,10 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
         def body(c):
             i = c["i"]
             running = c["outcome"] == 0
-            action = jnp.asarray(policy_fn(c["obs"]), jnp.float32).reshape(n, 2)
+            raw = (
+                policy_fn(c["obs"]) if policy_params is None else policy_fn(policy_params, c["obs"])
+            )
+            action = jnp.asarray(raw, jnp.float32).reshape(n, 2)
             step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_run, i)
             pre = jax.vmap(terminal_pose)(c["state"], action)[:, :2]
             obs, state, _, _, _, info = step_all(step_keys, c["state"], action)
@@ -360,6 +365,7 @@ def run_trials(
     pairs: np.ndarray,
     trials: int,
     seed: int,
+    policy_params=None,
 ) -> TrialResults:
     """Run `trials` keyed trials cycling through `pairs` [P, 2, 2] with a `make_rollout` fn."""
     if trials < 1:
@@ -369,7 +375,7 @@ def run_trials(
     starts = jnp.asarray(pairs[pair, 0], jnp.float32)
     goals = jnp.asarray(pairs[pair, 1], jnp.float32)
     out = jax.device_get(
-        rollout(params, jnp.int32(map_id), starts, goals, trial_keys(seed, trials))
+        rollout(params, jnp.int32(map_id), starts, goals, trial_keys(seed, trials), policy_params)
     )
     if float(out["pose_gap"]) > 1e-4:
         raise RuntimeError(
@@ -469,35 +475,65 @@ def evaluate_policy(
     `"paths"`: {"xy": [R, S + 1, 2] array, "valid": [R, S + 1] bool array, "outcome": [R] names,
     "start": [R, 3], "goal": [R, 2]} for the first R trials (arrays: pop it before writing JSON).
     """
-    if isinstance(maps, (Map, str, Path)):
-        maps = [maps]
-    maps = list(maps)
-    if pairs is not None and len(pairs) != len(maps):
-        raise ValueError(f"pairs has {len(pairs)} entries for {len(maps)} maps")
-    stems = [_stem(m) for m in maps]
-    if len(set(stems)) != len(stems):
-        raise ValueError(f"map stems must be distinct, got {stems}")
-    loaded = [m if isinstance(m, Map) else load_map(m) for m in maps]
-    env, params = make_env(loaded, cfg)
-    rollout = make_rollout(env, policy_fn, record_paths)
-    records: dict[str, EvalRecord] = {}
-    for map_id, (src, stem) in enumerate(zip(maps, stems, strict=True)):
-        given = None if pairs is None else pairs[map_id]
-        file = pairs_path(src) if given is None else None
-        if given is None:
-            given = pairs_for(src, env, params, map_id)
-        p = check_pairs(env, params, map_id, given, stem)
-        res = run_trials(rollout, params, map_id, p, trials, seed)
-        rec = summarize(res, p)
-        rec["seed"] = int(seed)
-        rec["pairs_file"] = str(file) if file is not None and file.is_file() else None
-        if record_paths > 0:
-            rec["paths"] = {
-                "xy": res.paths,
-                "valid": res.valid,
-                "outcome": [OUTCOMES[int(o)] for o in res.outcome[: len(res.paths)]],
-                "start": res.start[: len(res.paths)],
-                "goal": res.goal[: len(res.paths)],
-            }
-        records[stem] = rec
-    return records
+    evaluator = Evaluator(policy_fn, maps, cfg, trials, seed, pairs, record_paths)
+    return evaluator(None)
+
+
+class Evaluator:
+    """The protocol compiled once for some maps; call it with new policy weights each time.
+
+    `policy_fn(policy_params, obs)` when called with weights, `policy_fn(obs)` with None.
+    """
+
+    def __init__(
+        self,
+        policy_fn: Callable,
+        maps: Sequence[Map | str | Path] | Map | str | Path,
+        cfg: EnvConfig = EVAL_ENV,
+        trials: int = 500,
+        seed: int = 0,
+        pairs: Sequence[Any | None] | None = None,
+        record_paths: int = 0,
+    ):
+        if isinstance(maps, (Map, str, Path)):
+            maps = [maps]
+        maps = list(maps)
+        if pairs is not None and len(pairs) != len(maps):
+            raise ValueError(f"pairs has {len(pairs)} entries for {len(maps)} maps")
+        self.stems = [_stem(m) for m in maps]
+        if len(set(self.stems)) != len(self.stems):
+            raise ValueError(f"map stems must be distinct, got {self.stems}")
+        loaded = [m if isinstance(m, Map) else load_map(m) for m in maps]
+        self.env, self.params = make_env(loaded, cfg)
+        self.rollout = make_rollout(self.env, policy_fn, record_paths)
+        self.trials, self.seed, self.record_paths = trials, seed, record_paths
+        self.pairs, self.pair_files = [], []
+        for map_id, (src, stem) in enumerate(zip(maps, self.stems, strict=True)):
+            given = None if pairs is None else pairs[map_id]
+            file = pairs_path(src) if given is None else None
+            if given is None:
+                given = pairs_for(src, self.env, self.params, map_id)
+            self.pairs.append(check_pairs(self.env, self.params, map_id, given, stem))
+            self.pair_files.append(str(file) if file is not None and file.is_file() else None)
+
+    def __call__(self, policy_params=None) -> dict[str, EvalRecord]:
+        """{stem: EvalRecord} for the policy with these weights."""
+        records: dict[str, EvalRecord] = {}
+        for map_id, stem in enumerate(self.stems):
+            p = self.pairs[map_id]
+            res = run_trials(
+                self.rollout, self.params, map_id, p, self.trials, self.seed, policy_params
+            )
+            rec = summarize(res, p)
+            rec["seed"] = int(self.seed)
+            rec["pairs_file"] = self.pair_files[map_id]
+            if self.record_paths > 0:
+                rec["paths"] = {
+                    "xy": res.paths,
+                    "valid": res.valid,
+                    "outcome": [OUTCOMES[int(o)] for o in res.outcome[: len(res.paths)]],
+                    "start": res.start[: len(res.paths)],
+                    "goal": res.goal[: len(res.paths)],
+                }
+            records[stem] = rec
+        return records

@@ -16,6 +16,8 @@ from jaxnav.policy_numpy import NumpyPolicy
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ["--preset", "smoke", "--log-every", "50", "--checkpoint-every", "50"]
 SMOKE += ["--eval-trials", "15"]
+PERIODIC = ["--eval-maps", "maps/train_small.yaml", "--eval-every", "100"]
+PERIODIC += ["--periodic-eval-trials", "5"]
 
 
 def train(*flags: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -41,7 +43,7 @@ def rows(path: Path) -> list[list[str]]:
 
 def test_smoke_run_writes_the_run_folder_and_resume_is_exact(tmp_path: Path) -> None:
     whole, part = tmp_path / "whole", tmp_path / "part"
-    train(*SMOKE, "--total-steps", "1600", "--out", str(whole))
+    train(*SMOKE, *PERIODIC, "--total-steps", "1600", "--out", str(whole))
     for name in (
         "config.json",
         "metrics.csv",
@@ -67,13 +69,15 @@ def test_smoke_run_writes_the_run_folder_and_resume_is_exact(tmp_path: Path) -> 
     assert policy([0.5] * 61).shape == (2,)
 
     # Half the budget, then resume with the full budget: same parameters, same metrics rows.
-    train(*SMOKE, "--total-steps", "800", "--out", str(part))
+    train(*SMOKE, *PERIODIC, "--total-steps", "800", "--out", str(part))
     assert len(rows(part / "metrics.csv")) == 1 + 2
-    train(*SMOKE, "--total-steps", "1600", "--resume", str(part))
+    train(*SMOKE, *PERIODIC, "--total-steps", "1600", "--resume", str(part))
     resumed = json.loads((part / "summary.json").read_text())
     assert resumed["param_checksum"] == summary["param_checksum"]
     assert rows(part / "metrics.csv") == rows(whole / "metrics.csv")
     assert len(rows(whole / "metrics.csv")) == 1 + 4
+    assert rows(part / "eval.csv") == rows(whole / "eval.csv")
+    assert [r[0] for r in rows(whole / "eval.csv")[1:]] == ["100", "200"]
 
 
 @pytest.mark.parametrize(
