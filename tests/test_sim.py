@@ -339,3 +339,13 @@ def test_spawns_are_free_separated_and_connected() -> None:
         assert np.hypot(*(g - p[:2])) >= 1.0
         assert label(p) == label(g) != 0
         assert -math.pi <= p[2] <= math.pi
+
+
+def test_map_without_room_for_the_robot_is_refused_by_name() -> None:
+    from jaxnav.maps import MapError
+
+    occ = np.ones((40, 40), bool)
+    occ[18:22, 5:35] = False  # a 0.2 m corridor: too narrow for a 0.175 m radius disc
+    narrow = Map(occupied=occ, resolution=0.05, origin=(0.0, 0.0), name="narrow")
+    with pytest.raises(MapError, match="narrow.*free region"):
+        bank_of(narrow)
