@@ -271,12 +271,10 @@ class PeriodicEval:
     COLUMNS = ["iteration", "env_steps", "map", "success_rate", "collision_rate", "timeout_rate"]
 
     def __init__(self, trainer, args: Args, run_dir: Path, resume_iteration: int | None):
-        import dataclasses as dc
-
         from jaxnav.config import EVAL_ENV
         from jaxnav.evaluation import Evaluator
 
-        cfg = dc.replace(trainer.cfg.env, max_steps=EVAL_ENV.max_steps)
+        cfg = dataclasses.replace(trainer.cfg.env, max_steps=EVAL_ENV.max_steps)
         self.evaluator = Evaluator(
             trainer.agent.policy, list(args.eval_maps), cfg, args.periodic_eval_trials, seed=0
         )
@@ -371,7 +369,6 @@ def train(cfg, args: Args, run_dir: Path) -> int:
     from tqdm import tqdm
 
     from jaxnav.checkpoint import Checkpointer
-    from jaxnav.export import export_actor, param_checksum
     from jaxnav.training import make_train
 
     config_doc = {"train": config_to_dict(cfg), "preset": args.preset, **provenance(cfg.seed)}
@@ -476,7 +473,7 @@ def train(cfg, args: Args, run_dir: Path) -> int:
         tb.close()
     ckpt.save(int(runner.iteration), runner, _ckpt_meta(runner, log), args.light_checkpoints)
     ckpt.close()
-    return finish(cfg, args, run_dir, trainer, runner, export_actor, param_checksum)
+    return finish(cfg, args, run_dir, trainer, runner)
 
 
 def _ckpt_meta(runner, log: MetricsLog) -> dict:
@@ -488,12 +485,13 @@ def _ckpt_meta(runner, log: MetricsLog) -> dict:
     }
 
 
-def finish(cfg, args, run_dir, trainer, runner, export_actor, param_checksum) -> int:
+def finish(cfg, args, run_dir, trainer, runner) -> int:
     """Export the actor, draw the learning curve, evaluate on the training maps, write summary."""
     import jax
 
     from jaxnav.config import EVAL_ENV
     from jaxnav.evaluation import evaluate_policy
+    from jaxnav.export import export_actor, param_checksum
     from jaxnav.viz import plot_learning_curve
 
     actor = runner.agent.actor_params
