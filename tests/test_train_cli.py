@@ -102,3 +102,33 @@ def test_resume_refuses_a_different_config(tmp_path: Path) -> None:
     train(*SMOKE, "--total-steps", "400", "--out", str(run))
     proc = train(*SMOKE, "--total-steps", "400", "--seed", "3", "--resume", str(run), check=False)
     assert proc.returncode == 2 and "seed" in proc.stderr
+
+
+def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(
+    tmp_path: Path, capsys
+) -> None:
+    import jax.numpy as jnp
+
+    from jaxnav import rewards
+    from jaxnav.checkpoint import Checkpointer
+    from jaxnav.cli_train import main
+
+    rewards.register_reward(
+        "nan_for_test",
+        lambda inputs, c: jnp.full_like(inputs.distance, jnp.nan),
+        timeout_is_terminal=True,
+        overwrite=True,
+    )
+    try:
+        run = tmp_path / "nan"
+        # Iterations 1-50 are warm-up (no updates, finite) and end in a checkpoint; the first
+        # updates then read NaN rewards.
+        status = main(
+            [*SMOKE, "--reward", "nan_for_test", "--total-steps", "1600", "--out", str(run)]
+        )
+    finally:
+        rewards._REGISTRY.pop("nan_for_test", None)
+    assert status == 3
+    assert "non-finite" in capsys.readouterr().err
+    assert not (run / "summary.json").exists() and not (run / "actor.npz").exists()
+    assert Checkpointer(run / "checkpoints").all_steps() == [50]
