@@ -369,7 +369,7 @@ def train(cfg, args: Args, run_dir: Path) -> int:
     from tqdm import tqdm
 
     from jaxnav.checkpoint import Checkpointer
-    from jaxnav.training import make_train
+    from jaxnav.training import iterations_for, make_train
 
     config_doc = {"train": config_to_dict(cfg), "preset": args.preset, **provenance(cfg.seed)}
     config_path = run_dir / "config.json"
@@ -422,7 +422,7 @@ def train(cfg, args: Args, run_dir: Path) -> int:
 
     chunk = args.log_every
     ckpt_every = math.ceil(args.checkpoint_every / chunk) * chunk
-    target_iters = math.ceil(cfg.total_steps / cfg.num_envs) if cfg.total_steps else None
+    target_iters = iterations_for(cfg)
     start = time.time()
     bar = tqdm(
         total=target_iters or cfg.total_episodes,

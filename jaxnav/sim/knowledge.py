@@ -21,6 +21,7 @@ import numpy as np
 from jaxnav.config import EnvConfig
 from jaxnav.mapbank import MapBank
 from jaxnav.sim.kinematics import wrap_angle
+from jaxnav.sim.lidar import beam_offsets
 
 WIDE_EXTENT = math.radians(45.0)
 """Cells wider than this as seen from the sensor (the few right beside it) skip the beam test."""
@@ -136,7 +137,7 @@ def _endpoint_tables(ranges: jax.Array, theta: jax.Array, cfg: EnvConfig) -> jax
     |plane| on the face's axis tells whether it got past the plane.
     """
     half_fov = math.radians(cfg.fov_deg) / 2.0
-    world = theta + jnp.asarray(np.linspace(-half_fov, half_fov, cfg.num_beams), jnp.float32)
+    world = theta + jnp.asarray(beam_offsets(cfg))
     spacing = 2.0 * half_fov / (cfg.num_beams - 1)
     # A face within WIDE_EXTENT spans at most this many beams; two windows of 2**levels cover it.
     levels = max(1, math.floor(math.log2(WIDE_EXTENT / spacing + 2)))
