@@ -1,24 +1,49 @@
-"""Deterministic procedural maps and the script that regenerates `maps/`.
+"""Deterministic maps: the eight maps of SPEC §9, their evaluation pairs and procedural maps.
 
-Run `python -m jaxnav.mapgen` (optionally `--out DIR`); the output is byte-identical every run.
+`python -m jaxnav.mapgen` rewrites `maps/` (map YAML + PGM, and `STEM.pairs.yaml` for the test
+and sim-to-sim maps) byte-identically on every run; `--previews` also redraws
+`maps/previews/STEM.png`; `--out DIR` writes elsewhere. Every layout is checked as it is built:
+the free space is one connected region for both robot radii (0.175 m default, 0.26 m realistic),
+and every pair is reachable; a bad layout raises instead of being written.
+
+Maps are drawn in world metres on a `Layout` (origin (0, 0), 0.05 m cells) from a few primitives:
+boxes, walls with door gaps, rooms, U-shaped traps and seeded box clutter. Random clutter keeps
+at least `GAP_M` (> twice the larger radius) from every other obstacle, so it can never cut the
+free space in two.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+import functools
+import math
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, ImageDraw
+from scipy import ndimage
 
-from jaxnav.maps import Map, map_from_array, save_map
+from jaxnav.config import EnvConfig
+from jaxnav.maps import Map, map_from_array, save_map, save_pairs, square_clearance
 
 MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
+RESOLUTION = 0.05  # metres per cell of every generated map
 WALL_M = 0.1  # outer wall thickness in metres (at least one cell)
+INNER_WALL_M = 0.2  # interior walls, rooms and traps
+DOOR_M = 1.2  # door gap width (>= 1.0 m so the 0.26 m robot passes comfortably)
 GAP_M = 1.0  # minimum free gap between two boxes, and between a box and the wall
 MAX_TRIES = 1000  # rejection-sampling attempts per box
 
+RADII = (EnvConfig().radius, 0.26)  # default robot and the realistic fidelity's P3-DX (SPEC §9)
+PAIR_RADIUS = max(RADII)  # pairs are valid for both fidelities
+PAIR_MARGIN = EnvConfig().spawn_margin  # required clearance beyond the radius
+PAIR_CLEARANCE = 0.6  # metres to the nearest obstacle for generated starts and goals
+PAIR_COUNT = 15  # pairs per test map (SPEC §8)
+PAIR_STEP = 0.5  # pair coordinates are multiples of this (metres)
+
 Box = tuple[int, int, int, int]  # (i0, j0, i1, j1) cell rectangle, half-open
+Point = tuple[float, float]  # world (x, y) in metres
 
 
 def _cells(metres: float, resolution: float) -> int:
@@ -79,26 +104,563 @@ def room_with_boxes(
     return map_from_array(occupied, resolution, (0.0, 0.0), name=name)
 
 
+# --------------------------------------------------------------------------- drawing primitives
+
+_DIRECTIONS = {"n": (0.0, 1.0), "s": (0.0, -1.0), "e": (1.0, 0.0), "w": (-1.0, 0.0)}
+
+
+class Layout:
+    """An occupancy grid drawn in world metres: origin (0, 0), row 0 = lowest y, walled border."""
+
+    def __init__(self, width_m: float, height_m: float, resolution: float = RESOLUTION):
+        self.res = resolution
+        self.occ = np.zeros((_cells(height_m, resolution), _cells(width_m, resolution)), bool)
+        wall = max(1, _cells(WALL_M, resolution))
+        self.occ[:wall] = self.occ[-wall:] = True
+        self.occ[:, :wall] = self.occ[:, -wall:] = True
+
+    def _index(self, x0: float, y0: float, x1: float, y1: float) -> tuple[slice, slice]:
+        """Cell slices covering the rectangle with corners (x0, y0), (x1, y1), clipped."""
+        h, w = self.occ.shape
+        (j0, j1), (i0, i1) = sorted((x0, x1)), sorted((y0, y1))
+        rows = slice(max(0, _cells(i0, self.res)), min(h, _cells(i1, self.res)))
+        cols = slice(max(0, _cells(j0, self.res)), min(w, _cells(j1, self.res)))
+        return rows, cols
+
+    def box(self, x0: float, y0: float, x1: float, y1: float, value: bool = True) -> None:
+        """Fill (or with `value` False, clear) the rectangle with corners (x0, y0), (x1, y1)."""
+        self.occ[self._index(x0, y0, x1, y1)] = value
+
+    def hwall(self, y: float, x0: float, x1: float, doors: Iterable[float] = ()) -> None:
+        """Horizontal wall centred on `y` from `x0` to `x1`, with a door gap centred on each x."""
+        t = INNER_WALL_M / 2
+        self.box(x0, y - t, x1, y + t)
+        for x in doors:
+            self.box(x - DOOR_M / 2, y - t, x + DOOR_M / 2, y + t, value=False)
+
+    def vwall(self, x: float, y0: float, y1: float, doors: Iterable[float] = ()) -> None:
+        """Vertical wall centred on `x` from `y0` to `y1`, with a door gap centred on each y."""
+        t = INNER_WALL_M / 2
+        self.box(x - t, y0, x + t, y1)
+        for y in doors:
+            self.box(x - t, y - DOOR_M / 2, x + t, y + DOOR_M / 2, value=False)
+
+    def room(
+        self, x0: float, y0: float, x1: float, y1: float, doors: dict[str, Sequence[float]]
+    ) -> None:
+        """Four walls on the rectangle's edges; `doors` maps a side (n/s/e/w) to door centres."""
+        t = INNER_WALL_M / 2
+        self.hwall(y0, x0 - t, x1 + t, doors.get("s", ()))
+        self.hwall(y1, x0 - t, x1 + t, doors.get("n", ()))
+        self.vwall(x0, y0 - t, y1 + t, doors.get("w", ()))
+        self.vwall(x1, y0 - t, y1 + t, doors.get("e", ()))
+
+    def u_trap(
+        self,
+        cx: float,
+        cy: float,
+        width: float,
+        depth: float,
+        opening: str,
+        standoff: float = 4.0,
+    ) -> tuple[Point, Point]:
+        """A U-shaped trap around the inner area centred on (cx, cy), open towards `opening`.
+
+        The inner area is `width` across the opening and `depth` deep. Returns a start
+        `standoff` metres in front of the opening and a goal `standoff` behind the back wall:
+        their straight line runs into the trap (a local minimum for a greedy robot).
+        """
+        dx, dy = _DIRECTIONS[opening]
+        t, hw, hd = INNER_WALL_M, width / 2, depth / 2
+
+        def part(a0: float, a1: float, b0: float, b1: float) -> None:
+            """Rectangle spanning [a0, a1] along the opening direction and [b0, b1] across."""
+            if dx:
+                self.box(cx + dx * a0, cy + b0, cx + dx * a1, cy + b1)
+            else:
+                self.box(cx + b0, cy + dy * a0, cx + b1, cy + dy * a1)
+
+        part(-hd - t, -hd, -hw - t, hw + t)  # back wall
+        part(-hd - t, hd, -hw - t, -hw)  # the two arms
+        part(-hd - t, hd, hw, hw + t)
+        out, back = hd + standoff, hd + t + standoff
+        start = (round(cx + dx * out, 6), round(cy + dy * out, 6))
+        goal = (round(cx - dx * back, 6), round(cy - dy * back, 6))
+        return start, goal
+
+    def scatter(
+        self,
+        rng: np.random.Generator,
+        n: int,
+        sizes: tuple[float, float] = (0.5, 1.5),
+        gap: float = GAP_M,
+        avoid: Iterable[Point] = (),
+    ) -> None:
+        """`n` random boxes (sides in `sizes` metres), each `gap` from every obstacle and point.
+
+        `avoid` lists points (e.g. fixed starts and goals) that must stay `gap` clear as well.
+        """
+        h, w = self.occ.shape
+        g = _cells(gap, self.res)
+        lo, hi = _cells(sizes[0], self.res), _cells(sizes[1], self.res)
+        keep = [(_cells(y, self.res), _cells(x, self.res)) for x, y in avoid]
+        for k in range(n):
+            for _ in range(MAX_TRIES):
+                bh, bw = (int(s) for s in rng.integers(lo, hi + 1, size=2))
+                i0 = int(rng.integers(g, h - g - bh + 1))
+                j0 = int(rng.integers(g, w - g - bw + 1))
+                i1, j1 = i0 + bh, j0 + bw
+                if self.occ[i0 - g : i1 + g, j0 - g : j1 + g].any():
+                    continue
+                if any(i0 - g <= i < i1 + g and j0 - g <= j < j1 + g for i, j in keep):
+                    continue
+                self.occ[i0:i1, j0:j1] = True
+                break
+            else:
+                raise RuntimeError(f"could not place box {k + 1} of {n} after {MAX_TRIES} tries")
+
+    def to_map(self, name: str) -> Map:
+        """The finished drawing as a Map; raises unless it passes `check_connected`."""
+        m = map_from_array(self.occ.copy(), self.res, (0.0, 0.0), name=name)
+        check_connected(m)
+        return m
+
+
+# --------------------------------------------------------------------------- checks and pairs
+
+
+@functools.lru_cache(maxsize=2)
+def _clearance(m: Map) -> np.ndarray:
+    """`square_clearance` of a map, remembered for the last few maps (they are immutable)."""
+    return square_clearance(m)
+
+
+def check_connected(m: Map, radii: Sequence[float] = RADII) -> None:
+    """Raise ValueError unless the free space is one connected region for each disc radius."""
+    sc = _clearance(m)
+    for radius in radii:
+        count = ndimage.label(sc > radius)[1]
+        if count != 1:
+            raise ValueError(f"{m.name}: {count} free regions for radius {radius} m, expected 1")
+
+
+def _cell_of(m: Map, x: float | np.ndarray, y: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(row, column) of the cells containing world points (x, y), scalars or arrays."""
+    i = np.floor((np.asarray(y, float) - m.origin[1]) / m.resolution).astype(np.int64)
+    j = np.floor((np.asarray(x, float) - m.origin[0]) / m.resolution).astype(np.int64)
+    return i, j
+
+
+def check_pairs(
+    m: Map,
+    pairs: np.ndarray,
+    radius: float = PAIR_RADIUS,
+    margin: float = PAIR_MARGIN,
+    min_distance: float = EnvConfig().min_goal_distance,
+) -> None:
+    """Raise ValueError unless every [start, goal] pair of `pairs` [P, 2, 2] suits the robot.
+
+    Both points must clear every obstacle by `radius + margin`, lie in the same free region of
+    the map with obstacles dilated by `radius` (a region check equivalent to a BFS), and be at
+    least `min_distance` apart.
+    """
+    sc = _clearance(m)
+    labels = ndimage.label(sc > radius)[0]
+    # A point lies at most half a cell diagonal from its cell's centre.
+    slack = m.resolution * math.sqrt(0.5)
+    for k, (start, goal) in enumerate(np.asarray(pairs, float)):
+        where = f"{m.name}: pair {k} {start.tolist()} -> {goal.tolist()}"
+        if np.hypot(*(goal - start)) < min_distance:
+            raise ValueError(f"{where}: goal closer than {min_distance} m")
+        cells = [tuple(int(c) for c in _cell_of(m, *p)) for p in (start, goal)]
+        for i, j in cells:
+            if not (0 <= i < m.shape[0] and 0 <= j < m.shape[1]):
+                raise ValueError(f"{where}: outside the map")
+            if sc[i, j] - slack < radius + margin:
+                raise ValueError(f"{where}: clearance below {radius + margin} m")
+        if labels[cells[0]] != labels[cells[1]]:
+            raise ValueError(f"{where}: goal not reachable for radius {radius} m")
+
+
+def choose_pairs(
+    m: Map,
+    seed: int,
+    min_distance: float,
+    fixed: Sequence[tuple[Point, Point]] = (),
+    count: int = PAIR_COUNT,
+    spread: float = 3.0,
+) -> np.ndarray:
+    """[count, 2, 2] start/goal pairs: `fixed` first, then seeded random ones.
+
+    Random starts and goals are points on a `PAIR_STEP` lattice with `PAIR_CLEARANCE` to every
+    obstacle, in one free region, at least `min_distance` apart; each start (goal) keeps
+    `spread` metres from every other start (goal) so the pairs cover the map.
+    """
+    sc = _clearance(m)
+    labels = ndimage.label(sc > PAIR_RADIUS)[0]
+    width, height = m.size_m
+    xs = np.arange(1, int(width / PAIR_STEP)) * PAIR_STEP
+    ys = np.arange(1, int(height / PAIR_STEP)) * PAIR_STEP
+    gx, gy = (a.ravel() for a in np.meshgrid(xs, ys))
+    ii, jj = _cell_of(m, gx, gy)
+    ok = sc[ii, jj] - m.resolution * math.sqrt(0.5) >= PAIR_CLEARANCE
+    points, region = np.stack([gx[ok], gy[ok]], axis=1), labels[ii[ok], jj[ok]]
+    pairs = [np.array(p, float) for p in fixed]
+    rng = np.random.default_rng(seed)
+    for _ in range(100 * count):
+        if len(pairs) >= count:
+            break
+        a, b = rng.integers(len(points), size=2)
+        start, goal = points[a], points[b]
+        if region[a] != region[b] or np.hypot(*(goal - start)) < min_distance:
+            continue
+        if any(min(np.hypot(*(start - p[0])), np.hypot(*(goal - p[1]))) < spread for p in pairs):
+            continue
+        pairs.append(np.stack([start, goal]))
+    if len(pairs) < count:
+        raise RuntimeError(f"{m.name}: found only {len(pairs)} of {count} pairs")
+    return np.stack(pairs)
+
+
+# --------------------------------------------------------------------------- the maps of SPEC §9
+
+
 def train_small(seed: int = 0) -> Map:
     """12 x 12 m training room at 0.05 m with six boxes (SPEC section 9)."""
     return room_with_boxes(12.0, 12.0, 6, seed, name="train_small")
 
 
-GENERATORS = {"train_small": train_small}
+def train_medium(seed: int = 1) -> Map:
+    """20 x 20 m training map: five rooms off a 2.5 m east-west corridor, some boxes."""
+    lay = Layout(20.0, 20.0)
+    lay.hwall(11.0, 0.0, 20.0, doors=(3.5, 10.0, 16.5))  # three north rooms
+    lay.hwall(8.5, 0.0, 20.0, doors=(5.0, 15.0))  # two south rooms
+    lay.vwall(7.0, 11.0, 20.0, doors=(15.5,))
+    lay.vwall(13.0, 11.0, 20.0, doors=(17.5,))
+    lay.vwall(10.0, 0.0, 8.5, doors=(4.5,))
+    lay.scatter(np.random.default_rng(seed), 8, sizes=(0.5, 1.2))
+    return lay.to_map("train_medium")
 
 
-def write_maps(out_dir: str | Path = MAPS_DIR) -> list[Path]:
-    """Write every generated map as YAML + PGM into `out_dir`; returns the YAML paths."""
+def train_large(seed: int = 2) -> Map:
+    """40 x 40 m cluttered hall: a few partition walls and 60 boxes."""
+    lay = Layout(40.0, 40.0)
+    lay.vwall(14.0, 8.0, 32.0, doors=(20.0,))
+    lay.hwall(26.0, 22.0, 36.0)
+    lay.vwall(22.0, 26.0, 34.0)
+    lay.hwall(10.0, 24.0, 34.0)
+    lay.scatter(np.random.default_rng(seed), 60, sizes=(0.5, 2.0))
+    return lay.to_map("train_large")
+
+
+def map_test_1(seed: int = 3) -> Map:
+    """40 x 40 m sparse test map: two short walls and 14 well-separated boxes."""
+    lay = Layout(40.0, 40.0)
+    lay.hwall(28.0, 8.0, 16.0)
+    lay.vwall(30.0, 6.0, 14.0)
+    lay.scatter(np.random.default_rng(seed), 14, sizes=(1.0, 3.0), gap=3.0)
+    return lay.to_map("test_1")
+
+
+def map_test_2(seed: int = 4) -> Map:
+    """40 x 40 m cluttered test map: two dead-end corridors, three cul-de-sacs, 40 boxes."""
+    lay = Layout(40.0, 40.0)
+    lay.hwall(20.0, 0.0, 12.0)  # 12 m dead-end corridor off the west wall
+    lay.hwall(22.5, 0.0, 12.0)
+    lay.vwall(20.0, 0.0, 10.0)  # 10 m dead-end corridor off the south wall
+    lay.vwall(22.5, 0.0, 10.0)
+    lay.u_trap(7.0, 32.0, 3.0, 4.0, "e")
+    lay.u_trap(33.0, 13.0, 3.0, 4.0, "n")
+    lay.u_trap(30.0, 31.0, 3.0, 3.0, "w")
+    lay.hwall(30.0, 14.0, 22.0)
+    lay.scatter(np.random.default_rng(seed), 40, sizes=(0.5, 1.8), gap=1.2)
+    return lay.to_map("test_2")
+
+
+TEST_3_TRAPS = (  # (cx, cy, inner width, inner depth, opening) of test_3's U-traps
+    (12.0, 10.0, 5.0, 4.0, "w"),
+    (32.0, 10.0, 5.0, 4.0, "e"),
+    (8.0, 30.0, 5.0, 4.0, "e"),
+    (52.0, 30.0, 5.0, 4.0, "s"),
+    (12.0, 52.0, 5.0, 4.0, "s"),
+    (30.0, 50.0, 5.0, 4.0, "n"),
+    (48.0, 50.0, 5.0, 4.0, "w"),
+)
+
+
+def _test_3_layout() -> tuple[Layout, list[tuple[Point, Point]]]:
+    """test_3's fixed walls and traps, and one trap-facing (start, goal) per trap."""
+    lay = Layout(60.0, 60.0)
+    lay.hwall(20.0, 0.0, 44.0)  # long walls: an S-shaped route from the bottom band to the top
+    lay.hwall(40.0, 16.0, 60.0)
+    lay.vwall(40.0, 44.0, 60.0)  # a pocket in the top band
+    lay.vwall(50.0, 4.0, 16.0)
+    lay.hwall(30.0, 20.0, 44.0)  # a 24 m corridor in the middle band
+    lay.hwall(32.5, 20.0, 44.0)
+    traps = [lay.u_trap(*trap) for trap in TEST_3_TRAPS]
+    return lay, traps
+
+
+def map_test_3(seed: int = 5) -> Map:
+    """60 x 60 m hardest test map: two 44 m walls, a corridor, seven U-traps, 30 boxes."""
+    lay, traps = _test_3_layout()
+    avoid = [p for pair in traps for p in pair]
+    lay.scatter(np.random.default_rng(seed), 30, sizes=(0.5, 2.0), gap=1.5, avoid=avoid)
+    return lay.to_map("test_3")
+
+
+def sim2sim_1(seed: int = 6) -> Map:
+    """40 x 30 m office: an east-west corridor, a north spur, eight rooms with furniture."""
+    lay = Layout(40.0, 30.0)
+    lay.hwall(12.5, 0.0, 40.0, doors=(6.0, 18.0, 32.0))  # main corridor y 12.5..15
+    lay.hwall(15.0, 0.0, 26.0, doors=(4.5, 13.25, 21.75))
+    lay.hwall(15.0, 28.5, 40.0, doors=(34.0,))
+    lay.vwall(26.0, 15.0, 30.0, doors=(24.0,))  # north spur x 26..28.5
+    lay.vwall(28.5, 15.0, 30.0, doors=(19.0, 26.0))
+    lay.hwall(22.5, 28.5, 40.0)
+    lay.vwall(9.0, 15.0, 30.0)
+    lay.vwall(17.5, 15.0, 30.0)
+    lay.vwall(12.0, 0.0, 12.5)
+    lay.vwall(24.0, 0.0, 12.5, doors=(6.0,))
+    lay.scatter(np.random.default_rng(seed), 24, sizes=(0.6, 1.6))
+    return lay.to_map("sim2sim_1")
+
+
+def sim2sim_2(seed: int = 7) -> Map:
+    """40 x 30 m office: a corridor ring around two meeting rooms, ten rooms outside it."""
+    lay = Layout(40.0, 30.0)
+    lay.hwall(7.0, 0.0, 40.0, doors=(8.5, 15.0, 25.0, 31.5))  # ring: outer side
+    lay.hwall(23.0, 0.0, 40.0, doors=(8.5, 15.0, 25.0, 31.5))
+    lay.vwall(7.0, 7.0, 23.0, doors=(15.0,))
+    lay.vwall(33.0, 7.0, 23.0, doors=(15.0,))
+    for x in (10.0, 20.0, 30.0):
+        lay.vwall(x, 0.0, 7.0)
+        lay.vwall(x, 23.0, 30.0)
+    lay.room(9.5, 9.5, 30.5, 20.5, doors={"s": (14.0, 26.0), "n": (14.0,)})  # ring: inner side
+    lay.vwall(20.0, 9.5, 20.5, doors=(15.0,))
+    lay.box(12.5, 13.5, 17.0, 16.5)  # meeting table
+    lay.scatter(np.random.default_rng(seed), 22, sizes=(0.6, 1.6))
+    return lay.to_map("sim2sim_2")
+
+
+GENERATORS: dict[str, Callable[[], Map]] = {
+    "train_small": train_small,
+    "train_medium": train_medium,
+    "train_large": train_large,
+    "test_1": map_test_1,
+    "test_2": map_test_2,
+    "test_3": map_test_3,
+    "sim2sim_1": sim2sim_1,
+    "sim2sim_2": sim2sim_2,
+}
+"""Every committed map by file stem, in SPEC §9 order."""
+
+PAIR_SPECS = {  # stem: (seed, minimum start-goal distance in metres)
+    "test_1": (13, 10.0),
+    "test_2": (14, 10.0),
+    "test_3": (15, 20.0),
+    "sim2sim_1": (16, 10.0),
+    "sim2sim_2": (17, 10.0),
+}
+"""Maps that get a `STEM.pairs.yaml`, with the seed and distance their random pairs use."""
+
+
+def make_pairs(stem: str, m: Map) -> np.ndarray:
+    """[15, 2, 2] evaluation pairs of a committed test map (test_3: its trap pairs first)."""
+    seed, min_distance = PAIR_SPECS[stem]
+    fixed = _test_3_layout()[1] if stem == "test_3" else ()
+    pairs = choose_pairs(m, seed, min_distance, fixed)
+    check_pairs(m, pairs)
+    return pairs
+
+
+# --------------------------------------------------------------------------- procedural maps
+
+
+def _boxes(lay: Layout, rng: np.random.Generator) -> None:
+    """Clutter: one box per 16 m^2."""
+    h, w = lay.occ.shape
+    lay.scatter(rng, int(h * w * lay.res**2 / 16), sizes=(0.5, 2.0))
+
+
+def _rooms(lay: Layout, rng: np.random.Generator) -> None:
+    """A grid of about 6 m rooms joined by doors along a random spanning tree (plus extras)."""
+    height, width = (s * lay.res for s in lay.occ.shape)
+    nx, ny = max(1, round(width / 6)), max(1, round(height / 6))
+    xs, ys = np.linspace(0, width, nx + 1), np.linspace(0, height, ny + 1)
+    # Walls between neighbouring rooms: (room a, room b); rooms are numbered r * nx + c.
+    walls = [(r * nx + c, r * nx + c + 1) for r in range(ny) for c in range(nx - 1)]
+    walls += [(r * nx + c, (r + 1) * nx + c) for r in range(ny - 1) for c in range(nx)]
+    order = rng.permutation(len(walls))
+    parent = list(range(nx * ny))
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    for k in order:  # random Kruskal: every room reachable, plus a few loops
+        a, b = walls[k]
+        joined = root(a) != root(b)
+        if joined:
+            parent[root(a)] = root(b)
+        door = joined or rng.random() < 0.3
+        r, c = divmod(a, nx)
+        t = INNER_WALL_M / 2
+        if b == a + 1:  # vertical wall at xs[c + 1]
+            y0, y1 = ys[r], ys[r + 1]
+            pos = [round(float(rng.uniform(y0 + 1.0, y1 - 1.0)), 2)] if door else []
+            lay.vwall(float(xs[c + 1]), float(y0 - t), float(y1 + t), doors=pos)
+        else:  # horizontal wall at ys[r + 1]
+            x0, x1 = xs[c], xs[c + 1]
+            pos = [round(float(rng.uniform(x0 + 1.0, x1 - 1.0)), 2)] if door else []
+            lay.hwall(float(ys[r + 1]), float(x0 - t), float(x1 + t), doors=pos)
+    h, w = lay.occ.shape
+    lay.scatter(rng, int(h * w * lay.res**2 / 30), sizes=(0.4, 1.2))
+
+
+def _traps(lay: Layout, rng: np.random.Generator) -> None:
+    """U-traps (one per 80 m^2, random size and opening), then light clutter."""
+    h, w = lay.occ.shape
+    area = h * w * lay.res**2
+    g = _cells(1.5, lay.res)
+    for _ in range(int(area / 80)):
+        for _ in range(MAX_TRIES):
+            width, depth = (round(float(v), 1) for v in rng.uniform(2.0, 4.5, size=2))
+            opening = "nsew"[int(rng.integers(4))]
+            cx = round(float(rng.uniform(0, w * lay.res)), 1)
+            cy = round(float(rng.uniform(0, h * lay.res)), 1)
+            across, along = width / 2 + INNER_WALL_M, depth / 2 + INNER_WALL_M
+            hx, hy = (along, across) if opening in "ew" else (across, along)
+            i0, i1 = _cells(cy - hy, lay.res) - g, _cells(cy + hy, lay.res) + g
+            j0, j1 = _cells(cx - hx, lay.res) - g, _cells(cx + hx, lay.res) + g
+            if i0 >= 0 and j0 >= 0 and i1 <= h and j1 <= w and not lay.occ[i0:i1, j0:j1].any():
+                lay.u_trap(cx, cy, width, depth, opening)
+                break
+        else:
+            raise RuntimeError(f"could not place a trap after {MAX_TRIES} tries")
+    lay.scatter(rng, int(area / 40), sizes=(0.5, 1.5))
+
+
+PROCEDURAL_KINDS: dict[str, Callable[[Layout, np.random.Generator], None]] = {
+    "boxes": _boxes,
+    "rooms": _rooms,
+    "traps": _traps,
+}
+"""Kinds of `procedural` map: cluttered hall, rooms and doors, U-traps with clutter."""
+
+
+def procedural(
+    kind: str,
+    seed: int,
+    width_m: float = 20.0,
+    height_m: float | None = None,
+    resolution: float = RESOLUTION,
+) -> Map:
+    """A random walled map of `kind` (see `PROCEDURAL_KINDS`) for domain randomisation.
+
+    The same arguments give the same map. Its free space is one connected region for both robot
+    radii (raises otherwise). `height_m` defaults to `width_m`; the name is `KIND_sSEED`.
+    """
+    if kind not in PROCEDURAL_KINDS:
+        raise ValueError(
+            f"unknown procedural kind {kind!r}; expected one of {list(PROCEDURAL_KINDS)}"
+        )
+    lay = Layout(width_m, width_m if height_m is None else height_m, resolution)
+    PROCEDURAL_KINDS[kind](lay, np.random.default_rng([seed, list(PROCEDURAL_KINDS).index(kind)]))
+    return lay.to_map(f"{kind}_s{seed}")
+
+
+def parse_procedural(spec: str) -> list[Map]:
+    """Maps from a spec string `procedural:KIND[:KEY=VALUE]...`.
+
+    KIND is one of `PROCEDURAL_KINDS` (boxes, rooms, traps). Keys:
+    `seed` (first seed, default 0), `count` (number of maps, seeds seed .. seed+count-1,
+    default 1), `size` (metres, `W` or `WxH`, default 20), `res` (metres per cell, default 0.05).
+    Example: `procedural:rooms:seed=3:count=8` gives eight 20 x 20 m room maps, seeds 3..10,
+    named rooms_s3 .. rooms_s10; `procedural:traps:size=30x20` one 30 x 20 m trap map.
+    """
+    parts = spec.split(":")
+    if len(parts) < 2 or parts[0] != "procedural":
+        raise ValueError(f"expected 'procedural:KIND[:KEY=VALUE]...', got {spec!r}")
+    kind, options = parts[1], {"seed": "0", "count": "1", "size": "20", "res": str(RESOLUTION)}
+    for item in parts[2:]:
+        key, sep, value = item.partition("=")
+        if not sep or key not in options:
+            raise ValueError(f"{spec!r}: bad option {item!r}; keys are {list(options)}")
+        options[key] = value
+    try:
+        seed, count = int(options["seed"]), int(options["count"])
+        size = [float(v) for v in options["size"].lower().split("x")]
+        res = float(options["res"])
+    except ValueError:
+        raise ValueError(f"{spec!r}: option values must be numbers, got {options}") from None
+    if count < 1 or len(size) not in (1, 2) or min(size) <= 0 or res <= 0:
+        raise ValueError(f"{spec!r}: need count >= 1, size W or WxH > 0, res > 0")
+    return [procedural(kind, s, size[0], size[-1], res) for s in range(seed, seed + count)]
+
+
+# --------------------------------------------------------------------------- files and previews
+
+PREVIEW_PX = 600  # longest side of a preview in pixels (at most)
+_PALETTE = [255, 255, 255, 48, 48, 48, 70, 130, 220, 0, 150, 0, 210, 0, 0, 0, 0, 0]
+
+
+def write_preview(m: Map, pairs: np.ndarray | None, path: str | Path) -> Path:
+    """A small palette PNG of `m` (obstacles dark); pairs drawn as start (green) -> goal (red)."""
+    f = max(1, math.ceil(max(m.shape) / PREVIEW_PX))  # cells per pixel (any occupied: dark)
+    up = max(1, PREVIEW_PX // max(m.shape))  # pixels per cell for small maps
+    h, w = m.shape[0] // f, m.shape[1] // f
+    occ = m.occupied[: h * f, : w * f].reshape(h, f, w, f).any(axis=(1, 3))[::-1]
+    occ = occ.repeat(up, axis=0).repeat(up, axis=1)
+    img = Image.frombytes("P", occ.shape[::-1], occ.astype(np.uint8).tobytes())
+    img.putpalette(_PALETTE)
+    draw = ImageDraw.Draw(img)
+    scale, h = up / (m.resolution * f), h * up
+
+    def px(p: np.ndarray) -> tuple[float, float]:
+        return ((p[0] - m.origin[0]) * scale, h - (p[1] - m.origin[1]) * scale)
+
+    for k, (start, goal) in enumerate([] if pairs is None else pairs):
+        (sx, sy), (gx, gy) = px(start), px(goal)
+        draw.line([(sx, sy), (gx, gy)], fill=2)
+        draw.ellipse([sx - 3, sy - 3, sx + 3, sy + 3], fill=3)
+        draw.rectangle([gx - 3, gy - 3, gx + 3, gy + 3], fill=4)
+        draw.text((sx + 4, sy - 12), str(k), fill=5)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img.save(path, format="PNG", optimize=True)
+    return path
+
+
+def write_all(out_dir: str | Path = MAPS_DIR, previews: bool = False) -> list[Path]:
+    """Write every map of `GENERATORS`, the pairs files and (optionally) the previews.
+
+    Returns the paths written: per map its YAML, then its `STEM.pairs.yaml` if it has one, then
+    `previews/STEM.png` when `previews`. The PGM is written beside the YAML.
+    """
     out_dir = Path(out_dir)
-    return [save_map(make(), out_dir / f"{stem}.yaml") for stem, make in GENERATORS.items()]
+    written = []
+    for stem, make in GENERATORS.items():
+        m = make()
+        written.append(save_map(m, out_dir / f"{stem}.yaml"))
+        pairs = make_pairs(stem, m) if stem in PAIR_SPECS else None
+        if pairs is not None:
+            written.append(save_pairs(out_dir / f"{stem}.pairs.yaml", pairs))
+        if previews:
+            written.append(write_preview(m, pairs, out_dir / "previews" / f"{stem}.png"))
+    return written
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Regenerate the procedural maps (byte-identical on every run)."""
+    """Regenerate the committed maps and pairs (byte-identical on every run)."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", type=Path, default=MAPS_DIR, help="output folder (default: maps/)")
+    parser.add_argument(
+        "--previews", action="store_true", help="also write the PNG previews to OUT/previews/"
+    )
     args = parser.parse_args(argv)
-    for path in write_maps(args.out):
+    for path in write_all(args.out, args.previews):
         print(path)
 
 

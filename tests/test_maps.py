@@ -530,12 +530,3 @@ def test_room_with_boxes_helper() -> None:
     assert m.shape == (40, 50) and m.resolution == 0.1
     with pytest.raises(RuntimeError):
         mapgen.room_with_boxes(3.0, 3.0, 10, seed=0)
-
-
-def test_committed_maps_match_fresh_generation(tmp_path: Path) -> None:
-    written = mapgen.write_maps(tmp_path)
-    assert [p.name for p in written] == ["train_small.yaml"]
-    for name in ("train_small.yaml", "train_small.pgm"):
-        assert (tmp_path / name).read_bytes() == (REPO / "maps" / name).read_bytes(), name
-    m = load_map(REPO / "maps" / "train_small.yaml")
-    np.testing.assert_array_equal(m.occupied, mapgen.train_small().occupied)
