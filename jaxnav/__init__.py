@@ -11,6 +11,7 @@ from typing import Any
 _EXPORTS = {
     "EVAL_ENV": "jaxnav.config",
     "EnvConfig": "jaxnav.config",
+    "fidelity_config": "jaxnav.config",
     "reward_constants": "jaxnav.config",
     "EnvParams": "jaxnav.env",
     "EnvState": "jaxnav.env",

@@ -83,6 +83,23 @@ class EnvConfig:
     timeouts) use a scan at the terminal pose; if False the terminal observation's LiDAR part is
     the last scan before the final move (one scan per step, faster)."""
 
+    # --- second fidelity, "realistic" (SPEC §9); the defaults switch every effect off ---
+    max_accel_v: float | None = None
+    """Largest |dv/dt| in m/s^2: the actual linear velocity moves towards the command by at most
+    this times the sub-step length per sub-step; None = no limit (velocity = command at once)."""
+    max_accel_w: float | None = None
+    """Largest |d omega/dt| in rad/s^2, like `max_accel_v`; None = no limit."""
+    latency_substeps: int = 0
+    """Actuation latency in integration sub-steps (of control_dt / num_substeps seconds): a
+    command takes effect only after this many sub-steps of its control step, the previous
+    command acting meanwhile; 0..num_substeps."""
+    range_noise_std: float = 0.0
+    """Standard deviation in metres of Gaussian per-beam range noise, added to the uniform noise
+    (only applied when a key is given)."""
+    beam_dropout: float = 0.0
+    """Probability that a beam is dropped and reads `max_range` (only applied when a key is
+    given), in [0, 1)."""
+
     def __post_init__(self) -> None:
         errors = []
         positive = (
@@ -114,6 +131,24 @@ class EnvConfig:
             )
         if self.spawn_margin < 0:
             errors.append(f"spawn_margin must be >= 0, got {self.spawn_margin!r}")
+        for name in ("max_accel_v", "max_accel_w"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                errors.append(
+                    f"{name} must be None (no limit) or a finite value > 0, got {value!r}"
+                )
+        substeps = self.num_substeps if self.control_dt > 0 and self.max_substep_dt > 0 else 1
+        if not isinstance(self.latency_substeps, int) or not (
+            0 <= self.latency_substeps <= substeps
+        ):
+            errors.append(
+                f"latency_substeps must be an int in [0, num_substeps = {substeps}], "
+                f"got {self.latency_substeps!r}"
+            )
+        if not (math.isfinite(self.range_noise_std) and self.range_noise_std >= 0):
+            errors.append(f"range_noise_std must be >= 0, got {self.range_noise_std!r}")
+        if not 0 <= self.beam_dropout < 1:
+            errors.append(f"beam_dropout must be in [0, 1), got {self.beam_dropout!r}")
         if self.map_schedule not in MAP_SCHEDULES:
             errors.append(f"map_schedule must be one of {MAP_SCHEDULES}, got {self.map_schedule!r}")
         if errors:
@@ -134,6 +169,11 @@ class EnvConfig:
         """Integration sub-steps per control step."""
         return max(1, math.ceil(self.control_dt / self.max_substep_dt - 1e-9))
 
+    @property
+    def ideal_actuator(self) -> bool:
+        """True when the velocity equals the command at once (no acceleration limit, no latency)."""
+        return self.max_accel_v is None and self.max_accel_w is None and not self.latency_substeps
+
     def replace(self, **changes) -> EnvConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -146,3 +186,44 @@ def reward_constants(**constants: float) -> tuple[tuple[str, float], ...]:
 
 EVAL_ENV = EnvConfig(max_steps=1500)
 """The evaluation protocol's environment: the training defaults with a 1500-step timeout."""
+
+
+FIDELITY_FIELDS = (
+    "radius",
+    "range_noise",
+    "range_noise_std",
+    "beam_dropout",
+    "max_accel_v",
+    "max_accel_w",
+    "latency_substeps",
+)
+"""The EnvConfig fields a fidelity sets."""
+
+FIDELITIES: dict[str, dict[str, object]] = {
+    "default": {k: EnvConfig.__dataclass_fields__[k].default for k in FIDELITY_FIELDS},
+    "realistic": dict(
+        radius=0.26,
+        range_noise=0.0,
+        range_noise_std=0.02,
+        beam_dropout=0.01,
+        max_accel_v=0.5,
+        max_accel_w=1.5,
+        latency_substeps=1,
+    ),
+}
+"""Simulator fidelities by name: the EnvConfig fields each one sets (SPEC §2-§3 and §9).
+`realistic` is the sim-to-sim analogue of the paper's CoppeliaSim runs [choice]: acceleration
+limits 0.5 m/s^2 and 1.5 rad/s^2, one 0.1 s sub-step of actuation latency, Gaussian range noise
+sigma = 0.02 m instead of the uniform +-0.004 m, 1% of beams dropped (reading max range) and a
+Pioneer P3-DX radius of 0.26 m. Add an entry to offer another fidelity."""
+
+
+def fidelity_config(name: str, base: EnvConfig | None = None) -> EnvConfig:
+    """`base` (default EnvConfig()) with the fields of fidelity `name` set (see FIDELITIES).
+
+    Every field a fidelity lists takes its value; all others (episode length, reward, LiDAR
+    layout, ...) come from `base`. Unknown names raise ValueError listing the known ones.
+    """
+    if name not in FIDELITIES:
+        raise ValueError(f"unknown fidelity {name!r}; expected one of {tuple(FIDELITIES)}")
+    return (base if base is not None else EnvConfig()).replace(**FIDELITIES[name])

@@ -18,7 +18,7 @@ from flax import struct
 from jaxnav.config import EnvConfig
 from jaxnav.mapbank import MapBank, as_bank, collision_window
 from jaxnav.rewards import RewardInputs, get_reward
-from jaxnav.sim.kinematics import move, wrap_angle
+from jaxnav.sim.kinematics import actuate, move, move_profile, wrap_angle
 from jaxnav.sim.knowledge import make_knowledge_grid, update_knowledge
 from jaxnav.sim.lidar import decimate, scan_bank
 from jaxnav.sim.spawn import sample_start_goal
@@ -42,7 +42,7 @@ class EnvState:
 
     pose: jax.Array  # [3] (x m, y m, theta rad) world frame
     goal: jax.Array  # [2] (x, y) metres
-    velocity: jax.Array  # [2] (v m/s, omega rad/s) measured = last command
+    velocity: jax.Array  # [2] (v m/s, omega rad/s) measured (= last command, ideal actuator)
     map_id: jax.Array  # [] int32 index into params.bank
     steps: jax.Array  # [] int32 steps taken in this episode
     known: jax.Array  # [rows, cols] bool known-cell grid (KnowledgeGrid.shape)
@@ -50,6 +50,9 @@ class EnvState:
     episodes_on_map: jax.Array  # [] int32 episodes this robot finished on its current map
     next_map_id: jax.Array  # [] int32 map for the next reset under the `global` schedule
     total_episodes: jax.Array  # [] int32 episodes finished by all robots (global schedule)
+    # [2] (v m/s, omega rad/s) last clipped command, still acting during the latency; None
+    # without actuation latency (so default-fidelity states keep their leaves and checkpoints).
+    command: jax.Array | None = None
 
 
 class NavEnv:
@@ -138,9 +141,38 @@ class NavEnv:
             episodes_on_map=zero_i,
             next_map_id=map_id,
             total_episodes=zero_i,
+            command=self._zero_command(),
         )
         state, _, _ = self._sense(key, state, params)
         return self.observe(state, params), state
+
+    def _zero_command(self) -> jax.Array | None:
+        """The `command` of a fresh state: zeros with actuation latency, else None."""
+        return jnp.zeros(2, jnp.float32) if self.cfg.latency_substeps else None
+
+    def integrate(self, state: EnvState, action: jax.Array, params: EnvParams):
+        """Move one control step from `state` under `action` (clipped to the bounds).
+
+        Returns (pose [3], velocity [2] measured at the end, command [2] or None for the next
+        state, collided [], reached [], clipped action [2]); the motion NavEnv.step applies.
+        """
+        cfg = self.cfg
+        action = jnp.stack(
+            [
+                jnp.clip(action[0], 0.0, params.v_max),
+                jnp.clip(action[1], -params.w_max, params.w_max),
+            ]
+        ).astype(jnp.float32)
+        args = (params.bank, state.map_id, state.pose)
+        tail = (state.goal, params.goal_radius, cfg, self.window)
+        if cfg.ideal_actuator:
+            pose, collided, reached = move(*args, action, *tail)
+            velocity = action
+        else:
+            profile = actuate(state.velocity, state.command, action, cfg)
+            pose, velocity, collided, reached = move_profile(*args, profile, *tail)
+        command = action if cfg.latency_substeps else None
+        return pose, velocity, command, collided, reached, action
 
     def _sense(self, key, state: EnvState, params: EnvParams):
         """Scan at the state's pose and update its grid: (state, ranges [684], gain)."""
@@ -161,29 +193,14 @@ class NavEnv:
         """
         cfg = self.cfg
         k_reset, k_scan, k_final = jax.random.split(key, 3)
-        action = jnp.stack(
-            [
-                jnp.clip(action[0], 0.0, params.v_max),
-                jnp.clip(action[1], -params.w_max, params.w_max),
-            ]
-        ).astype(jnp.float32)
         prev_dist = jnp.linalg.norm(state.goal - state.pose[:2])
-        pose, collided, reached = move(
-            params.bank,
-            state.map_id,
-            state.pose,
-            action,
-            state.goal,
-            params.goal_radius,
-            cfg,
-            self.window,
-        )
+        pose, velocity, command, collided, reached, action = self.integrate(state, action, params)
         dist = jnp.linalg.norm(state.goal - pose[:2])
         steps = state.steps + 1
         timed_out = (steps >= params.max_steps) & ~collided & ~reached
         done = collided | reached | timed_out
 
-        moved = state.replace(pose=pose, velocity=action, steps=steps)
+        moved = state.replace(pose=pose, velocity=velocity, command=command, steps=steps)
         fresh = self._reset_state(k_reset, state, params)
         nxt = jax.tree_util.tree_map(lambda r, m: jnp.where(done, r, m), fresh, moved)
         nxt = nxt.replace(
@@ -203,7 +220,7 @@ class NavEnv:
             final_ranges = jnp.where(
                 done, jnp.repeat(state.lidar_min * cfg.max_range, cfg.beam_group), ranges
             )
-        final_obs = self._observe(pose, state.goal, action, final_min, params)
+        final_obs = self._observe(pose, state.goal, velocity, final_min, params)
         inputs = RewardInputs(
             distance=dist,
             prev_distance=prev_dist,
@@ -254,6 +271,7 @@ class NavEnv:
             steps=jnp.zeros((), jnp.int32),
             known=self.knowledge.empty(),
             episodes_on_map=on_map.astype(jnp.int32),
+            command=self._zero_command(),
         )
 
     def _next_global_map(self, key, state: EnvState, done, params: EnvParams) -> jax.Array:

@@ -15,9 +15,8 @@ length and stuck test are frozen at its first done and what follows the env's au
 Definitions of the per-trial quantities:
 
 - path length: sum over the trial's steps of |Δxy| between consecutive *pre-reset* poses, the last
-  step included (its terminal pose is recomputed with `jaxnav.sim.kinematics.move` from the state
-  and the clipped action, exactly as `NavEnv.step` integrates it, because the env returns the
-  post-reset state).
+  step included (its terminal pose is recomputed with `NavEnv.integrate` from the state and the
+  action, exactly as `NavEnv.step` moves, because the env returns the post-reset state).
 - stuck: a timeout whose robot stayed within `STUCK_RADIUS` (2 m) of one point over its last
   `STUCK_STEPS` (200) steps, i.e. the smallest circle enclosing the positions before and after each
   of those steps (the last 201 positions p_{n-200}..p_n of p_0 = start .. p_n = terminal; all of
@@ -42,7 +41,7 @@ from scipy import stats
 from jaxnav.config import EVAL_ENV, EnvConfig
 from jaxnav.env import EnvParams, NavEnv, make_env
 from jaxnav.maps import Map, load_map, load_pairs
-from jaxnav.sim.kinematics import collides, move
+from jaxnav.sim.kinematics import collides
 from jaxnav.sim.spawn import sample_start_goal
 
 CI_LEVELS = (0.90, 0.95, 0.99)
@@ -275,23 +274,7 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
 
         def terminal_pose(state, action):
             """Pose after the move, before any auto-reset (as NavEnv.step integrates it)."""
-            a = jnp.stack(
-                [
-                    jnp.clip(action[0], 0.0, params.v_max),
-                    jnp.clip(action[1], -params.w_max, params.w_max),
-                ]
-            ).astype(jnp.float32)
-            pose, _, _ = move(
-                params.bank,
-                state.map_id,
-                state.pose,
-                a,
-                state.goal,
-                params.goal_radius,
-                cfg,
-                env.window,
-            )
-            return pose
+            return env.integrate(state, action, params)[0]
 
         def cond(c):
             return (c["i"] < max_steps) & jnp.any(c["outcome"] == 0)

@@ -1,4 +1,9 @@
-"""Unicycle motion in sub-steps, each checked for collision (first) and for the goal."""
+"""Unicycle motion in sub-steps, each checked for collision (first) and for the goal.
+
+`move` integrates an ideal actuator (velocity = command for the whole step); `actuate` turns a
+command into per-sub-step velocities under actuation latency and acceleration limits (the
+realistic fidelity, SPEC §9) and `move_profile` integrates such a profile.
+"""
 
 from __future__ import annotations
 
@@ -68,3 +73,70 @@ def move(
     init = (pose, jnp.zeros((), bool), jnp.zeros((), bool))
     (pose, collided, reached), _ = jax.lax.scan(sub, init, None, length=n, unroll=True)
     return pose, collided, reached
+
+
+def actuate(
+    velocity: jax.Array, previous: jax.Array | None, command: jax.Array, cfg: EnvConfig
+) -> jax.Array:
+    """Actual (v, omega) [num_substeps, 2] in each sub-step of one control step.
+
+    Starts from the measured `velocity` [2]; the first `cfg.latency_substeps` sub-steps still
+    track the `previous` command [2] (None only without latency), the rest track `command` [2].
+    In each sub-step the velocity moves towards the tracked command by at most
+    `max_accel * h` (h = the sub-step length; no limit where the bound is None).
+    """
+    n = cfg.num_substeps
+    h = cfg.control_dt / n
+    limits = [cfg.max_accel_v, cfg.max_accel_w]
+    vel = jnp.asarray(velocity, jnp.float32)
+    out = []
+    for k in range(n):
+        target = previous if k < cfg.latency_substeps else command
+        parts = []
+        for i, limit in enumerate(limits):
+            if limit is None:
+                parts.append(target[i])
+            else:
+                step = limit * h
+                parts.append(vel[i] + jnp.clip(target[i] - vel[i], -step, step))
+        vel = jnp.stack(parts).astype(jnp.float32)
+        out.append(vel)
+    return jnp.stack(out)
+
+
+def move_profile(
+    bank: MapBank,
+    map_id: jax.Array,
+    pose: jax.Array,
+    velocities: jax.Array,
+    goal: jax.Array,
+    goal_radius: jax.Array,
+    cfg: EnvConfig,
+    window: int,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Integrate one control step at per-sub-step (v, omega) `velocities` [num_substeps, 2].
+
+    Returns (pose [3], velocity [2] of the last sub-step driven, collided [], reached []); as in
+    `move`, the robot stops at the first sub-step that collides or reaches the goal.
+    """
+    n = cfg.num_substeps
+    h = cfg.control_dt / n
+
+    def sub(carry, vw):
+        p, vel, collided, reached = carry
+        moving = ~(collided | reached)
+        v, w = vw[0], vw[1]
+        nxt = jnp.stack(
+            [p[0] + v * jnp.cos(p[2]) * h, p[1] + v * jnp.sin(p[2]) * h, wrap_angle(p[2] + w * h)]
+        )
+        hit = collides(bank, map_id, nxt[:2], cfg.radius, window)
+        arrived = jnp.linalg.norm(nxt[:2] - goal) <= goal_radius
+        p = jnp.where(moving, nxt, p)
+        vel = jnp.where(moving, vw, vel)
+        collided = collided | (moving & hit)
+        reached = reached | (moving & ~hit & arrived)
+        return (p, vel, collided, reached), None
+
+    init = (pose, velocities[0], jnp.zeros((), bool), jnp.zeros((), bool))
+    (pose, vel, collided, reached), _ = jax.lax.scan(sub, init, velocities, length=n, unroll=True)
+    return pose, vel, collided, reached

@@ -130,14 +130,27 @@ def scan_bank(
     key: jax.Array | None = None,
     noise: jax.Array | float = None,
 ) -> jax.Array:
-    """Ranges [num_beams] in metres from `pose` (x, y, theta) on map `map_id` of the bank."""
+    """Ranges [num_beams] in metres from `pose` (x, y, theta) on map `map_id` of the bank.
+
+    With a key: uniform noise of half-width `noise` (default `cfg.range_noise`), plus Gaussian
+    noise of std `cfg.range_noise_std`, clipped to [0, max_range]; then each beam is dropped
+    (reads max_range) with probability `cfg.beam_dropout`. Without a key: the exact ranges.
+    """
     ranges = cast_rays(
         bank, map_id, pose[:2], pose[2], beam_offsets(cfg), cfg.max_range, cfg.lidar_schedule
     )
     if key is not None:
+        realistic = cfg.range_noise_std > 0 or cfg.beam_dropout > 0
+        # The default sensor keeps using `key` itself, so its noise is unchanged.
+        k_uniform, k_gauss, k_drop = jax.random.split(key, 3) if realistic else (key, None, None)
         half = cfg.range_noise if noise is None else noise
-        ranges = ranges + jax.random.uniform(key, ranges.shape, minval=-half, maxval=half)
+        ranges = ranges + jax.random.uniform(k_uniform, ranges.shape, minval=-half, maxval=half)
+        if cfg.range_noise_std > 0:
+            ranges = ranges + cfg.range_noise_std * jax.random.normal(k_gauss, ranges.shape)
         ranges = jnp.clip(ranges, 0.0, cfg.max_range)
+        if cfg.beam_dropout > 0:
+            dropped = jax.random.bernoulli(k_drop, cfg.beam_dropout, ranges.shape)
+            ranges = jnp.where(dropped, jnp.float32(cfg.max_range), ranges)
     return ranges
 
 
