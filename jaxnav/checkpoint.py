@@ -3,17 +3,32 @@
 Layout: `directory/<step>/` is one orbax `CheckpointManager` step with three items:
 `state` (a flat dict `{field: array}` of every Runner leaf, named by its path such as
 `agent.actor_params.params.torso.hidden_0.kernel` or `replay.obs`), `metadata` (the caller's JSON
-dict: iteration, env_steps, config digest, ...) and `manifest` (JSON: format, `light`, and per field
-its shape, dtype and SHA-256, or `stored: false` for a field left out).
+dict: iteration, env_steps, config digest, ...) and `manifest` (JSON: format, `light`, per field
+its shape, dtype and SHA-256, or `stored: false` for a field left out, and the SHA-256 of the
+metadata and of the manifest itself).
 
-Atomicity: orbax writes a step into `<step>.orbax-checkpoint-tmp-*` and renames it into place when
-finished, so a crash mid-write leaves the previous steps untouched (leftover tmp folders are never
-listed and are removed when a Checkpointer opens the folder). Saves are synchronous.
+Atomicity: orbax writes a step into `<step>.orbax-checkpoint-tmp*` and renames it into place when
+every item is on disk, so a crash mid-write leaves the previous steps untouched. Such a leftover
+folder is never listed as a step; a Checkpointer removes it (with a warning naming it) when it
+opens the folder. Saves are synchronous. A crash while keep-k deletes an old step can leave that
+old step partly deleted; it then fails verification and is skipped like a corrupt one.
 
 Integrity: `restore` checks the saved shapes and dtypes against the template (a mismatch raises
-CheckpointError naming the field, with no fallback: the template is wrong, not the file) and each
-restored leaf against its SHA-256; a step that fails to read or verify is named in a warning and
-the previous step is tried.
+CheckpointError naming the field, with no fallback: the template is wrong, not the file), the
+manifest and metadata against their own SHA-256 (format 2) and each restored leaf against its
+SHA-256, so truncated or bit-flipped arrays, manifest or metadata are caught (damage elsewhere
+either fails to read or changes nothing restored); a step that fails to read or verify is named in
+a warning (and in `skipped`) and the previous step is tried. A step written by a newer manifest
+format raises CheckpointError.
+
+Fault injection (for crash tests): the environment variable `JAXNAV_FAULT` holds comma-separated
+`point:step` entries; at a named point of the run with that step, `fault_point` prints a line to
+stderr, creates the file `$JAXNAV_FAULT_MARKER` (when set) and sleeps `$JAXNAV_FAULT_PAUSE_S`
+seconds (default 300), so a test can kill the process at a known moment. Points:
+`pause-in-checkpoint-write:<step>` (here: every item of the step is written to its tmp folder,
+nothing is renamed into place yet) and `pause-after-chunk:<iteration>` (train.py: after the
+chunk ending at that iteration is logged and, when due, checkpointed; a SIGINT/SIGTERM ends that
+pause early). Unset, it costs nothing.
 
 Light checkpoints (`save(..., light=True)`) leave the replay buffer out (manifest marks every
 `replay.*` field `stored: false`, shapes still recorded); `restore` then gives a zeroed, empty
@@ -22,9 +37,15 @@ buffer (ptr = size = 0) of the template's shape, so a resumed run continues, but
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -37,8 +58,10 @@ log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
-FORMAT = 1
-"""Version of the manifest layout."""
+FORMAT = 2
+"""Version of the manifest layout (1: no manifest/metadata digests; still read)."""
+TMP_MARKER = ".orbax-checkpoint-tmp"
+"""In the name of orbax's folder for a step being written."""
 BUFFER_FIELD = "replay"
 """Runner attribute that light checkpoints leave out."""
 
@@ -76,21 +99,117 @@ def _digest(x: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(x).tobytes()).hexdigest()
 
 
+def _json_digest(doc: Any) -> str:
+    """SHA-256 hex of a JSON document in canonical form (sorted keys, no spaces)."""
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+FAULT_ENV = "JAXNAV_FAULT"
+"""Environment variable arming fault points (`point:step[,point:step...]`); see the module doc."""
+
+
+def fault_armed(point: str, step: int) -> bool:
+    """Whether `$JAXNAV_FAULT` names `point` at `step`."""
+    spec = os.environ.get(FAULT_ENV, "")
+    return f"{point}:{int(step)}" in {e.strip() for e in spec.split(",")}
+
+
+def fault_point(point: str, step: int, stop: Callable[[], bool] | None = None) -> None:
+    """Pause here when `$JAXNAV_FAULT` names `point` at `step` (a hook for crash tests).
+
+    Prints a line to stderr, creates `$JAXNAV_FAULT_MARKER` if set, then sleeps
+    `$JAXNAV_FAULT_PAUSE_S` seconds (default 300) or until `stop()` is true.
+    """
+    if not fault_armed(point, step):
+        return
+    seconds = float(os.environ.get("JAXNAV_FAULT_PAUSE_S", "300"))
+    print(
+        f"jaxnav: fault point {point}:{step}: pausing {seconds:g} s (pid {os.getpid()})",
+        file=sys.stderr,
+        flush=True,
+    )
+    marker = os.environ.get("JAXNAV_FAULT_MARKER")
+    if marker:
+        Path(marker).write_text(f"{point}:{step} {os.getpid()}\n")
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and not (stop is not None and stop()):
+        time.sleep(0.05)
+
+
+class _PauseFuture:
+    """A commit future that pauses at the fault point when orbax waits for it."""
+
+    def __init__(self, step: int):
+        self.step = step
+
+    def result(self, timeout: float | None = None) -> None:
+        fault_point("pause-in-checkpoint-write", self.step)
+
+
+class _PauseHandler(ocp.AsyncCheckpointHandler):
+    """Handler of the item a save gets only while `pause-in-checkpoint-write` is armed for it.
+
+    Orbax waits for the items' commit futures in order, so with this item last the pause comes
+    after every other item is written into the tmp folder and before the step is renamed into
+    place. It writes nothing itself.
+    """
+
+    async def async_save(self, directory, args: _PauseSave):
+        return [_PauseFuture(args.step)]
+
+    def save(self, directory, args: _PauseSave) -> None:
+        _PauseFuture(args.step).result()
+
+    def restore(self, directory, args: Any = None) -> None:
+        return None
+
+
+@ocp.args.register_with_handler(_PauseHandler, for_save=True)
+@dataclasses.dataclass
+class _PauseSave(ocp.args.CheckpointArgs):
+    step: int = 0
+
+
+@ocp.args.register_with_handler(_PauseHandler, for_restore=True)
+@dataclasses.dataclass
+class _PauseRestore(ocp.args.CheckpointArgs):
+    pass
+
+
 class Checkpointer:
     """Saves and restores a run's `Runner` under `directory`, keeping the last `keep` steps."""
 
-    def __init__(self, directory: str | Path, keep: int = 3):
+    def __init__(self, directory: str | Path, keep: int = 3, read_only: bool = False):
+        """`read_only=True` (readers such as eval.py) creates and removes nothing, so a run
+        that is still writing its checkpoints is left alone."""
         if not isinstance(keep, int) or keep < 1:
             raise ValueError(f"keep must be an int >= 1, got {keep!r}")
         self.directory = Path(directory).absolute()
         self.keep = keep
+        self.skipped: list[str] = []
+        """`path: reason` of each step the last `restore` passed over as unusable."""
+        if not read_only:
+            self._remove_unfinished_writes()
         options = ocp.CheckpointManagerOptions(
             max_to_keep=keep,
-            create=True,
-            cleanup_tmp_directories=True,
+            create=not read_only,
+            cleanup_tmp_directories=not read_only,
+            read_only=read_only,
             enable_async_checkpointing=False,
         )
         self._manager = ocp.CheckpointManager(self.directory, options=options)
+
+    def _remove_unfinished_writes(self) -> None:
+        """Delete the tmp folders of writes a crash interrupted (they are never steps)."""
+        if not self.directory.is_dir():
+            return
+        for leftover in sorted(self.directory.glob(f"*{TMP_MARKER}*")):
+            log.warning(
+                "removing %s: an unfinished checkpoint write (the process stopped mid-save)",
+                leftover,
+            )
+            shutil.rmtree(leftover, ignore_errors=True)
 
     def path(self, step: int) -> Path:
         """Folder of one step."""
@@ -124,16 +243,25 @@ class Checkpointer:
             if stored:
                 state[name] = x
                 fields[name]["sha256"] = _digest(x)
-        manifest = {"format": FORMAT, "light": bool(light), "fields": fields}
+        manifest = {
+            "format": FORMAT,
+            "light": bool(light),
+            "fields": fields,
+            "metadata_sha256": _json_digest(metadata),
+        }
+        manifest["manifest_sha256"] = _json_digest(manifest)
         for old in self.all_steps():
             if old >= step:
                 log.warning("replacing checkpoint %s (saving step %d)", self.path(old), step)
                 self._manager.delete(old)
-        args = ocp.args.Composite(
+        items = dict(
             state=ocp.args.StandardSave(state),
             metadata=ocp.args.JsonSave(metadata),
             manifest=ocp.args.JsonSave(manifest),
         )
+        if fault_armed("pause-in-checkpoint-write", step):
+            items["fault_pause"] = _PauseSave(step)  # last: see _PauseHandler
+        args = ocp.args.Composite(**items)
         if not self._manager.save(step, args=args):
             raise CheckpointError(f"{self.path(step)}: orbax declined to save step {step}")
         self._manager.wait_until_finished()
@@ -152,12 +280,14 @@ class Checkpointer:
             raise CheckpointError(f"{self.path(step)}: no such checkpoint (have {steps})")
         candidates = [step] if step is not None else steps[::-1]
         problems = []
+        self.skipped = []
         for s in candidates:
             try:
                 return self._restore_step(s, like)
             except _Corrupt as e:
                 where, reason = e.args
                 problems.append(f"{where}: {reason}")
+                self.skipped.append(problems[-1])
                 if step is None:
                     log.warning(
                         "checkpoint %s is unusable (%s); trying an earlier one", where, reason
@@ -173,8 +303,19 @@ class Checkpointer:
             )["manifest"]
             fields = manifest["fields"]
             light = bool(manifest["light"])
+            version = int(manifest.get("format", 1))
         except Exception as e:  # orbax/tensorstore raise many kinds on damaged files
             raise _Corrupt(where, f"manifest unreadable: {e!r}") from e
+        if version >= 2:
+            claimed = manifest.get("manifest_sha256")
+            body = {k: v for k, v in manifest.items() if k != "manifest_sha256"}
+            if claimed != _json_digest(body):
+                raise _Corrupt(where, "manifest fails its checksum")
+        if version > FORMAT:
+            raise CheckpointError(
+                f"{where} has manifest format {version}, newer than this jaxnav reads "
+                f"({FORMAT}); resume it with the jaxnav version that wrote it"
+            )
         names, leaves, treedef = _fields(like)
         self._check_fits(where, fields, names, leaves)
         try:
@@ -187,6 +328,8 @@ class Checkpointer:
             state, metadata = out["state"], out["metadata"]
         except Exception as e:
             raise _Corrupt(where, f"data unreadable: {e!r}") from e
+        if version >= 2 and _json_digest(metadata) != manifest.get("metadata_sha256"):
+            raise _Corrupt(where, "metadata fails its checksum")
         restored = []
         for name, tmpl in zip(names, leaves, strict=True):
             info = fields[name]

@@ -1,4 +1,5 @@
-"""Checkpoints: exact round trip, exact resume, keep-k, corruption fallback, shape checks, light."""
+"""Checkpoints: exact round trip, exact resume, keep-k, corruption fallback (truncation, bit flips
+in data, manifest and metadata), unfinished writes, the fault hook, shape checks, light."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from jaxnav.agents import AgentConfig
-from jaxnav.checkpoint import Checkpointer, CheckpointError
+from jaxnav.checkpoint import FORMAT, Checkpointer, CheckpointError
 from jaxnav.config import EnvConfig
 from jaxnav.export import param_checksum
 from jaxnav.mapgen import room_with_boxes
@@ -121,7 +122,16 @@ def _biggest_data_file(step_dir: Path) -> Path:
     return max(files, key=lambda p: p.stat().st_size)
 
 
-@pytest.mark.parametrize("damage", ["truncate", "overwrite", "checksum"])
+def _flip_bit(path: Path, at: int, bit: int = 0x01) -> None:
+    data = bytearray(path.read_bytes())
+    data[at] ^= bit
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize(
+    "damage",
+    ["truncate", "overwrite", "checksum", "bitflip", "bitflip-manifest", "bitflip-metadata"],
+)
 def test_corrupt_newest_falls_back(trained, tmp_path: Path, caplog, damage: str) -> None:
     _, runner = trained
     with Checkpointer(tmp_path) as ck:
@@ -129,21 +139,31 @@ def test_corrupt_newest_falls_back(trained, tmp_path: Path, caplog, damage: str)
         ck.save(2, runner.replace(iteration=runner.iteration + 1), meta(2))
     victim = _biggest_data_file(tmp_path / "2")
     data = victim.read_bytes()
+    manifest_file = tmp_path / "2" / "manifest" / "metadata"
     if damage == "checksum":  # data that still decodes but is not what was written
-        manifest_file = tmp_path / "2" / "manifest" / "metadata"
         manifest = json.loads(manifest_file.read_text())
         manifest["fields"]["replay.reward"]["sha256"] = "0" * 64
         manifest_file.write_text(json.dumps(manifest))
     elif damage == "truncate":
         victim.write_bytes(data[: len(data) // 2])
-    else:
+    elif damage == "overwrite":
         middle = len(data) // 2
         victim.write_bytes(data[:middle] + bytes(255 - b for b in data[middle:]))
+    elif damage == "bitflip":  # one bit in the middle of the largest array file
+        _flip_bit(victim, len(data) // 2)
+    elif damage == "bitflip-manifest":  # still valid JSON: a recorded shape 32 reads 22
+        text = manifest_file.read_bytes()
+        _flip_bit(manifest_file, text.index(b'"shape": [32') + len(b'"shape": ['))
+    else:  # bitflip-metadata: still valid JSON, iteration 2 reads 3
+        metadata_file = tmp_path / "2" / "metadata" / "metadata"
+        _flip_bit(metadata_file, metadata_file.read_bytes().index(b'"iteration": 2') + 13)
+        assert json.loads(metadata_file.read_text())["iteration"] == 3
     with Checkpointer(tmp_path) as ck, caplog.at_level(logging.WARNING, "jaxnav.checkpoint"):
         restored, metadata = ck.restore(like=runner)
         assert metadata == meta(1)
         assert_same(restored, runner)
         assert any(str(tmp_path / "2") in r.getMessage() for r in caplog.records)
+        assert len(ck.skipped) == 1 and ck.skipped[0].startswith(str(tmp_path / "2"))
         with pytest.raises(CheckpointError, match=str(tmp_path / "2")):
             ck.restore(2, like=runner)  # an explicit step never falls back
     _biggest_data_file(tmp_path / "1").write_bytes(b"")
@@ -151,17 +171,54 @@ def test_corrupt_newest_falls_back(trained, tmp_path: Path, caplog, damage: str)
         ck.restore(like=runner)
 
 
-def test_unfinished_write_is_ignored(trained, tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", ["2.orbax-checkpoint-tmp", "2.orbax-checkpoint-tmp-1234567890"])
+def test_unfinished_write_is_ignored_and_removed(trained, tmp_path: Path, caplog, name) -> None:
     _, runner = trained
     with Checkpointer(tmp_path) as ck:
         ck.save(1, runner, meta(1))
-    crashed = tmp_path / "2.orbax-checkpoint-tmp-1234567890"  # what a crash mid-write leaves
+    crashed = tmp_path / name  # what a crash mid-write leaves (orbax >= 0.11 / older names)
     (crashed / "state").mkdir(parents=True)
     (crashed / "state" / "_METADATA").write_text("{")
-    with Checkpointer(tmp_path) as ck:
+    with caplog.at_level(logging.WARNING, "jaxnav.checkpoint"), Checkpointer(tmp_path) as ck:
+        assert not crashed.exists()
+        assert any(str(crashed) in r.getMessage() for r in caplog.records)
         assert ck.all_steps() == [1]
         _, metadata = ck.restore(like=runner)
+        ck.save(2, runner, meta(2))  # the same step can be written again
+        assert ck.all_steps() == [1, 2]
     assert metadata == meta(1)
+
+
+def test_fault_hook_pauses_inside_the_write(trained, tmp_path: Path, monkeypatch) -> None:
+    _, runner = trained
+    marker = tmp_path / "paused"
+    monkeypatch.setenv("JAXNAV_FAULT", "pause-after-chunk:1, pause-in-checkpoint-write:2")
+    monkeypatch.setenv("JAXNAV_FAULT_MARKER", str(marker))
+    monkeypatch.setenv("JAXNAV_FAULT_PAUSE_S", "0")
+    with Checkpointer(tmp_path / "ck") as ck:
+        ck.save(1, runner, meta(1))
+        assert not marker.exists()  # armed for another step only
+        ck.save(2, runner, meta(2))
+        assert marker.read_text().startswith("pause-in-checkpoint-write:2 ")
+        assert ck.all_steps() == [1, 2]  # after the pause the write completes normally
+        _, metadata = ck.restore(like=runner)
+    assert metadata == meta(2)
+
+
+def test_a_newer_manifest_format_is_refused(trained, tmp_path: Path) -> None:
+    from jaxnav.checkpoint import _json_digest
+
+    _, runner = trained
+    with Checkpointer(tmp_path) as ck:
+        ck.save(1, runner, meta(1))
+    manifest_file = tmp_path / "1" / "manifest" / "metadata"
+    manifest = json.loads(manifest_file.read_text())
+    manifest["format"] = FORMAT + 1
+    del manifest["manifest_sha256"]
+    manifest["manifest_sha256"] = _json_digest(manifest)
+    manifest_file.write_text(json.dumps(manifest))
+    with Checkpointer(tmp_path) as ck, pytest.raises(CheckpointError, match="newer"):
+        ck.restore(like=runner)
 
 
 def test_template_mismatch_names_the_field(trained, room, tmp_path: Path) -> None:
