@@ -4,6 +4,13 @@ buffer and gradient updates run, all inside one jitted `lax.scan` per chunk of i
 `make_train(cfg)` returns a `Trainer` with `init(key) -> Runner` and a jitted
 `run(runner, n_iters) -> (runner, metrics)`; Python only drives chunks of `run` (logging,
 progress, checkpoints). Metrics are per-iteration arrays [n_iters].
+
+Data parallelism (`jaxnav.distributed`): the program is written for the global batch of robots;
+on a mesh of D devices (default: all of them, across processes too) the robot axis of the env
+state, observations, episode counters and replay buffer is split over the devices, the sampled
+learner batch along its batch axis, and agent, optimiser state and counters are replicated.
+XLA inserts the collectives, so the global config fixes the result for any D up to float
+reduction order; on one device the program is the single-device one.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxnav import distributed
 from jaxnav.agents import AgentConfig, make_agent
 from jaxnav.agents.base import Agent, random_actions
 from jaxnav.config import EnvConfig
@@ -125,6 +133,21 @@ class Runner:
     episode_length: jax.Array  # [N] int32 steps so far of each robot's current episode
 
 
+ROBOT_FIELDS = ("env_state", "obs", "replay", "episode_return", "episode_length")
+"""Runner fields whose arrays have a leading robot axis (split over the devices); the replay
+buffer's scalar write pointer and fill count, and every other field, are replicated."""
+
+
+def runner_shardings(runner: Runner, mesh: jax.sharding.Mesh) -> Runner:
+    """A Runner-shaped tree of shardings: ROBOT_FIELDS split along robots, the rest replicated."""
+    whole, split = distributed.replicated(mesh), distributed.split_leading(mesh)
+    by_rank = lambda x: split if len(x.shape) else whole  # noqa: E731
+    spec = jax.tree_util.tree_map(lambda _: whole, runner)
+    return spec.replace(
+        **{f: jax.tree_util.tree_map(by_rank, getattr(runner, f)) for f in ROBOT_FIELDS}
+    )
+
+
 METRIC_NAMES = (
     "episodes",
     "successes",
@@ -148,14 +171,31 @@ class Trainer:
     init: Callable[[jax.Array], Runner]
     run: Callable[[Runner, int], tuple[Runner, dict[str, jax.Array]]]
     loss_names: tuple[str, ...]
+    mesh: jax.sharding.Mesh | None = None
+    """Devices the run is split over (axis `distributed.DATA_AXIS`)."""
+    shardings: Any = None
+    """Runner-shaped tree of the runner's shardings (`runner_shardings`)."""
 
 
-def make_train(cfg: TrainConfig, maps=None) -> Trainer:
-    """Build `init` and the jitted `run` for `cfg` (maps: Maps/paths, default `cfg.maps`)."""
-    env, params = make_env(list(maps if maps is not None else cfg.maps), cfg.env)
+def make_train(cfg: TrainConfig, maps=None, mesh: jax.sharding.Mesh | None = None) -> Trainer:
+    """Build `init` and the jitted `run` for `cfg` (maps: Maps/paths, default `cfg.maps`).
+
+    `mesh`: the 1-D device mesh robots are split over (default `distributed.data_mesh()`, every
+    device); ValueError before compiling unless num_envs and batch_size divide by its size.
+    """
+    mesh = distributed.data_mesh() if mesh is None else mesh
+    shards = mesh.devices.size
+    distributed.check_divisible(cfg.num_envs, cfg.agent.batch_size, shards)
+    env_cfg = cfg.env
+    if shards > 1:
+        # `batch_step`'s CPU chunking (`lax.map` over the robot axis) would run the chunks one
+        # after the other across devices; split over devices, every device vmaps its robots.
+        env_cfg = env_cfg.replace(step_chunk=0)
+    env, params = make_env(list(maps if maps is not None else cfg.maps), env_cfg)
     agent = make_agent(cfg.agent)
     n = cfg.num_envs
     a_cfg = cfg.agent
+    batch_sharding = distributed.split_leading(mesh)
 
     def init(key: jax.Array) -> Runner:
         k_agent, k_env, k_run = jax.random.split(key, 3)
@@ -182,6 +222,9 @@ def make_train(cfg: TrainConfig, maps=None) -> Trainer:
         def one(state, k):
             k_sample, k_update = jax.random.split(k)
             batch = replay_sample(replay, k_sample, a_cfg.batch_size)
+            # Data parallelism: each device computes the loss on its share of the batch, the
+            # gradient means become all-reduces (XLA gathers the sampled rows from their owners).
+            batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
             return agent.update(state, batch, k_update)
 
         state, losses = jax.lax.scan(one, agent_state, jax.random.split(key, cfg.updates_per_iter))
@@ -195,6 +238,7 @@ def make_train(cfg: TrainConfig, maps=None) -> Trainer:
         )[1]
     )
     loss_names = tuple(sorted(loss_shapes))
+    shardings = runner_shardings(jax.eval_shape(init, jax.random.PRNGKey(0)), mesh)
 
     def iteration(runner: Runner, _):
         key, k_act, k_rand, k_step, k_learn = jax.random.split(runner.key, 5)
@@ -245,13 +289,21 @@ def make_train(cfg: TrainConfig, maps=None) -> Trainer:
             episode_return=jnp.where(done, 0.0, ep_return),
             episode_length=jnp.where(done, 0, ep_length),
         )
-        return runner, metrics
+        return jax.lax.with_sharding_constraint(runner, shardings), metrics
 
     def run(runner: Runner, n_iters: int):
         return jax.lax.scan(iteration, runner, None, length=n_iters)
 
-    run_jit = jax.jit(run, static_argnums=1, donate_argnums=0)
-    return Trainer(cfg, env, params, agent, jax.jit(init), run_jit, loss_names)
+    whole = distributed.replicated(mesh)
+    run_jit = jax.jit(run, static_argnums=1, donate_argnums=0, out_shardings=(shardings, whole))
+    init_jit = jax.jit(init, out_shardings=shardings)
+
+    def init_runner(key: jax.Array) -> Runner:
+        if jax.process_count() > 1:  # a host-local key -> one global, replicated array
+            key = distributed.put_replicated(key, mesh)
+        return init_jit(key)
+
+    return Trainer(cfg, env, params, agent, init_runner, run_jit, loss_names, mesh, shardings)
 
 
 def iterations_for(cfg: TrainConfig) -> int | None:
