@@ -6,6 +6,8 @@ import csv
 import dataclasses
 import json
 import math
+import os
+import shlex
 import sys
 import time
 from dataclasses import dataclass
@@ -17,12 +19,13 @@ import numpy as np
 PRESETS: dict[str, dict] = {
     "default": dict(
         hidden=(256, 256),
-        num_envs=64,
-        updates_per_iter=1,
+        num_envs=32,
+        updates_per_iter=4,
         batch_size=256,
         buffer_size=1_000_000,
         warmup_steps=10_000,
-        total_steps=1_000_000,
+        total_steps=256_000,
+        delayed_reward=True,
     ),
     "smoke": dict(
         hidden=(32, 32),
@@ -46,7 +49,8 @@ PRESETS: dict[str, dict] = {
         total_episodes=20_000,
     ),
 }
-"""`default`: sized for a laptop CPU (2x256 networks, 64 robots, one update per iteration);
+"""`default`: sized for a laptop CPU (2x256 networks, 32 robots, four updates per iteration,
+delayed terminal rewards: chosen by measurement, see README "Training results");
 `smoke`: seconds, for tests and CI; `paper`: SPEC §7 exactly (3x512, batch 256, one update per
 collected transition, 20 000 episodes), for accelerators."""
 
@@ -55,9 +59,15 @@ collected transition, 20 000 episodes), for accelerators."""
 class Args:
     """Train a LiDAR navigation policy (SAC or TD3) on occupancy maps.
 
-    Unset flags take the preset's value. Presets: default (laptop CPU: 2x256 networks, 64 robots,
-    one update per iteration, 1M transitions), smoke (seconds; tests), paper (SPEC §7: 3x512,
-    one update per transition, 20 000 episodes; for accelerators).
+    Unset flags take the preset's value. Presets: default (laptop CPU: 2x256 networks, 32 robots,
+    four updates per iteration, delayed terminal rewards, 256k transitions; smaller networks than
+    the paper's as they are faster per update on a CPU), smoke (seconds; tests), paper (SPEC §7:
+    3x512, one update per transition, 20 000 episodes; for accelerators).
+
+    Ctrl-C (SIGINT) or SIGTERM: checkpoint at the end of the current chunk, print the resume
+    command, exit 130 / 143 (a second signal stops at once; the last checkpoint stays usable).
+    Exit codes: 0 done, 2 bad flags or a run folder that cannot be written or resumed, or too
+    little memory or disk, 3 non-finite loss, 130/143 stopped by a signal (resumable).
     """
 
     preset: Literal["default", "smoke", "paper"] = "default"
@@ -88,13 +98,16 @@ class Args:
     hidden: tuple[int, ...] | None = None
     """Hidden layer widths of actor and critics (the paper: 512 512 512)."""
     delayed_reward: bool | None = None
-    """Spread terminal rewards over the last 10 stored transitions (default: on for TD3 only)."""
+    """Spread terminal rewards over the last 10 stored transitions (SPEC §7). Unset: on for TD3
+    and in the default preset (without it SAC on `ours` learns to circle safely instead of
+    driving to the goal: 7% deterministic success after 16k updates, measured), else off."""
     seed: int = 0
     """Seed of every random number in the run."""
     out: str | None = None
     """Run folder (default: runs/<algo>-<reward>-seed<seed>)."""
     resume: str | None = None
-    """Continue the run in this folder from its latest good checkpoint."""
+    """Continue the run in this folder from its latest good checkpoint (same flags; the budget may
+    grow). A folder without a checkpoint starts over."""
     log_every: int | None = None
     """Iterations per compiled chunk: one metrics row and one progress update each (500)."""
     checkpoint_every: int | None = None
@@ -112,10 +125,21 @@ class Args:
     eval_trials: int | None = None
     """Evaluation trials per training map at the end (deterministic policy, 1500-step timeout;
     200, smoke preset 30)."""
+    coordinator: str | None = None
+    """Multi-host: HOST:PORT of process 0's coordinator, the same for every process (default
+    $JAX_COORDINATOR_ADDRESS). Without it and --num-processes: one process, all local devices."""
+    num_processes: int | None = None
+    """Multi-host: number of processes (default $JAX_NUM_PROCESSES)."""
+    process_id: int | None = None
+    """Multi-host: this process's index in [0, --num-processes) (default $JAX_PROCESS_ID)."""
 
 
 RESUMABLE_FIELDS = ("total_steps", "total_episodes")
 """TrainConfig fields that may change when a run is resumed (its budget)."""
+
+RUN_FORMAT = 1
+"""Version of the run-folder layout (config.json, metrics.csv, checkpoints); a folder of another
+version is not resumed."""
 
 RUN_DEFAULTS = {"log_every": 500, "checkpoint_every": 5000, "eval_trials": 200}
 """Host-loop settings used when neither the flag nor the preset sets them."""
@@ -181,11 +205,21 @@ def build_config(args: Args):
             warmup_steps=settings["warmup_steps"],
             total_steps=settings["total_steps"],
             total_episodes=settings["total_episodes"],
-            delayed_reward=args.delayed_reward,
+            delayed_reward=(
+                args.delayed_reward
+                if args.delayed_reward is not None
+                else base.get("delayed_reward")
+            ),
             seed=args.seed,
         )
     except ValueError as err:
         raise UsageError(str(err)) from err
+    if cfg.capacity_per_env > 2**31 - 1:  # the buffer indexes its slots with int32
+        raise UsageError(
+            f"--buffer-size {cfg.buffer_size}: {cfg.capacity_per_env:,} slots per robot exceed "
+            f"the replay buffer's int32 index range (at most {(2**31 - 1) * cfg.num_envs:,} "
+            f"transitions for {cfg.num_envs} robots)"
+        )
     return cfg
 
 
@@ -228,8 +262,27 @@ def provenance(seed: int) -> dict:
     }
 
 
+def write_atomic(path: Path, text: str) -> None:
+    """Replace `path` with `text` so that a crash leaves either the old or the new file."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text, newline="")
+    os.replace(tmp, path)
+
+
+def _csv_text(rows: list[list]) -> str:
+    import io
+
+    buf = io.StringIO()
+    csv.writer(buf).writerows(rows)
+    return buf.getvalue()
+
+
 class MetricsLog:
-    """Appends rows to RUN/metrics.csv (deterministic) and RUN/timing.csv (wall-clock)."""
+    """Appends rows to RUN/metrics.csv (deterministic) and RUN/timing.csv (wall-clock).
+
+    `keep_rows`: rows to keep from an earlier process (a resumed run keeps the rows its checkpoint
+    counted and drops later ones, which the resumed run writes again).
+    """
 
     def __init__(self, run_dir: Path, columns: list[str], keep_rows: int | None = None):
         self.path = run_dir / "metrics.csv"
@@ -239,12 +292,15 @@ class MetricsLog:
         for path, cols in ((self.path, columns), (self.timing_path, ["iteration", "wall_s"])):
             existing = []
             if keep_rows is not None and path.exists():
-                with path.open() as f:
+                with path.open(newline="") as f:
                     existing = list(csv.reader(f))[1 : keep_rows + 1]
-            with path.open("w", newline="") as f:
-                writer = csv.writer(f)
-                writer.writerow(cols)
-                writer.writerows(existing)
+                if len(existing) < keep_rows:
+                    print(
+                        f"train.py: warning: {path} has {len(existing)} rows, the checkpoint "
+                        f"counted {keep_rows}; rows are missing",
+                        file=sys.stderr,
+                    )
+            write_atomic(path, _csv_text([cols, *existing]))
             if path == self.path:
                 self.rows = len(existing)
 
@@ -281,14 +337,15 @@ class PeriodicEval:
         self.path = run_dir / "eval.csv"
         kept = []
         if resume_iteration is not None and self.path.exists():
-            with self.path.open() as f:
-                kept = [r for r in list(csv.reader(f))[1:] if int(r[0]) <= resume_iteration]
-        with self.path.open("w", newline="") as f:
-            csv.writer(f).writerows([self.COLUMNS, *kept])
+            with self.path.open(newline="") as f:
+                kept = [r for r in list(csv.reader(f))[1:] if r and int(r[0]) <= resume_iteration]
+        write_atomic(self.path, _csv_text([self.COLUMNS, *kept]))
 
     def __call__(self, runner) -> dict[str, float]:
         """Evaluate now; returns {map: success_rate} and appends the rows."""
-        records = self.evaluator(runner.agent.actor_params)
+        from jaxnav.distributed import to_local
+
+        records = self.evaluator(to_local(runner.agent.actor_params))
         with self.path.open("a", newline="") as f:
             writer = csv.writer(f)
             for stem, rec in records.items():
@@ -341,6 +398,227 @@ def learner_is_finite(row: dict, loss_names, runner) -> bool:
     return all(bool(np.isfinite(np.asarray(leaf)).all()) for leaf in leaves)
 
 
+class StopSignal:
+    """While installed, the first SIGINT or SIGTERM asks the host loop to stop at the next chunk
+    boundary (it then checkpoints and exits 128 + the signal number); a second one stops the
+    process at once. Signals the parent ignores (e.g. SIGINT of a background job) stay ignored."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict = {}
+
+    def install(self) -> StopSignal:
+        """Take over SIGINT and SIGTERM (main thread only; elsewhere a no-op)."""
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def release(self) -> None:
+        """Give the signals back to their previous handlers."""
+        import signal
+
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        import signal
+
+        if self.signum is not None:  # asked twice: stop now, as if we had not caught it
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        self.signum = signum
+        # os.write, not print: the handler may interrupt a print (tqdm's, for one).
+        os.write(
+            2,
+            f"\ntrain.py: {signal.Signals(signum).name} received: stopping at the end of this "
+            "chunk with a checkpoint (send it again to stop at once)\n".encode(),
+        )
+
+    @property
+    def requested(self) -> bool:
+        """Whether a stop was asked for."""
+        return self.signum is not None
+
+    @property
+    def name(self) -> str:
+        import signal
+
+        return signal.Signals(self.signum).name if self.signum else ""
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal number (130 SIGINT, 143 SIGTERM), the shell's convention."""
+        return 128 + (self.signum or 0)
+
+
+def resume_command(argv: list[str] | None, run_dir: Path) -> str:
+    """The command line that resumes this run: its flags, with --resume RUN instead of --out."""
+    flags, skip = [], False
+    for arg in sys.argv[1:] if argv is None else argv:
+        if skip:
+            skip = False
+        elif arg in ("--out", "--resume"):
+            skip = True
+        elif not arg.startswith(("--out=", "--resume=")):
+            flags.append(arg)
+    return shlex.join(["python", "train.py", *flags, "--resume", str(run_dir)])
+
+
+def _flatten(doc: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def jaxnav_version() -> str | None:
+    """The installed jaxnav's version (None when it is not installed as a package)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("jaxnav")
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def resume_differences(old: dict, new: dict) -> list[str]:
+    """`field (run X, now Y)` for each difference that forbids resuming a run folder whose
+    config.json is `old` with the config document `new` (budget fields may differ)."""
+    diffs = []
+    for key in ("run_format", "jaxnav_version"):
+        if key in old and old[key] != new[key]:
+            diffs.append(f"{key} (run {old[key]}, now {new[key]})")
+    was, now = _flatten(old.get("train", {})), _flatten(new["train"])
+    for key in sorted(set(was) | set(now)):
+        if key.split(".")[0] not in RESUMABLE_FIELDS and was.get(key) != now.get(key):
+            diffs.append(f"{key} (run {was.get(key, 'unset')}, now {now.get(key, 'unset')})")
+    return diffs
+
+
+def available_memory() -> int | None:
+    """Bytes of host memory still free for this process: MemAvailable (else free pages), capped
+    by a cgroup limit; None when unknown."""
+    avail = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                avail = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (AttributeError, OSError, ValueError):
+            pass
+    cgroup = Path("/sys/fs/cgroup")
+    for limit_file, usage_file in (
+        ("memory.max", "memory.current"),  # cgroup v2
+        ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes"),  # v1
+    ):
+        try:
+            limit = int((cgroup / limit_file).read_text())
+            room = limit - int((cgroup / usage_file).read_text())
+        except (OSError, ValueError):
+            continue
+        if limit < 1 << 60:  # "max" / huge means no limit
+            avail = room if avail is None else min(avail, room)
+    return avail
+
+
+HOST_COPIES = {"cpu": 3.0, "accelerator": 2.0}
+"""Host memory a run needs, in multiples of its state: on CPU the state itself plus the copies a
+checkpoint save or restore makes (measured ~2.7x at resume); on an accelerator only those copies."""
+
+
+def _gb(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9)):
+        if n >= size / 10:
+            return f"{n / size:.1f} {unit}"
+    return f"{n / 1e6:.1f} MB"
+
+
+def check_resources(trainer, cfg, args: Args, run_dir: Path) -> str | None:
+    """Why the run cannot fit this machine's memory or the run folder's disk (None if it fits),
+    from the shapes of its state alone (nothing is allocated); warns when the disk is tight."""
+    import shutil
+
+    import jax
+
+    from jaxnav.replay import bytes_per_transition
+
+    per_transition = bytes_per_transition(trainer.env.obs_dim)
+    transitions = cfg.num_envs * cfg.capacity_per_env
+    buffer_bytes = transitions * per_transition
+    try:
+        shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+        total = sum(
+            math.prod(x.shape) * np.dtype(x.dtype).itemsize
+            for x in jax.tree_util.tree_leaves(shapes)
+        )
+    except Exception:  # noqa: BLE001 - the estimate is best effort; the buffer dominates anyway
+        total = buffer_bytes
+    other = max(total - buffer_bytes, 0)
+    what = (
+        f"replay buffer {_gb(buffer_bytes)} = {transitions:,} transitions x {per_transition} B, "
+        f"robots and learner {_gb(other)} for {cfg.num_envs} robots"
+    )
+    cpu = jax.default_backend() == "cpu"
+    factor = HOST_COPIES["cpu" if cpu else "accelerator"]
+    avail = available_memory()
+    if avail is not None and total * factor > avail:
+        fit = int((avail / factor - other) // per_transition)
+        hint = (
+            f"at most about {fit:,} transitions fit: use a smaller --buffer-size"
+            if fit >= cfg.num_envs
+            else "even the robots alone do not fit: use a smaller --num-envs and --buffer-size"
+        )
+        return (
+            f"not enough memory: the run's state takes {_gb(total)} ({what}) and needs about "
+            f"{factor:g}x that in host memory ({'the state plus ' if cpu else ''}the copies a "
+            f"checkpoint save or resume makes), but {_gb(avail)} is available; {hint}"
+        )
+    if not cpu:
+        stats = getattr(jax.local_devices()[0], "memory_stats", lambda: None)() or {}
+        if "bytes_limit" in stats:
+            free = stats["bytes_limit"] - stats.get("bytes_in_use", 0)
+            per_device = total / max(jax.local_device_count(), 1)
+            if per_device > free:
+                return (
+                    f"not enough device memory: the run's state takes about {_gb(per_device)} "
+                    f"per device ({what}) but {_gb(free)} is free on {jax.local_devices()[0]}; "
+                    "use a smaller --buffer-size or --num-envs"
+                )
+    ckpt_bytes = other if args.light_checkpoints else total
+    try:
+        free_disk = shutil.disk_usage(run_dir).free
+    except OSError:
+        return None
+    advice = "free space, pass --light-checkpoints (no replay buffer) or a smaller --buffer-size"
+    if ckpt_bytes > free_disk:
+        return (
+            f"not enough disk space in {run_dir}: one checkpoint can take up to {_gb(ckpt_bytes)} "
+            f"but {_gb(free_disk)} is free; {advice}"
+        )
+    if ckpt_bytes * (args.keep_checkpoints + 1) > free_disk:
+        print(
+            f"train.py: warning: {_gb(free_disk)} free in {run_dir}; {args.keep_checkpoints} kept "
+            f"checkpoints plus the one being written can take up to "
+            f"{_gb(ckpt_bytes * (args.keep_checkpoints + 1))}; {advice}",
+            file=sys.stderr,
+        )
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `python train.py`; returns the exit status."""
     import tyro
@@ -351,47 +629,119 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 2
+    from jaxnav import distributed
+
+    try:  # before anything touches a device; a multi-host run waits here for all its processes
+        distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        distributed.check_run(cfg.num_envs, cfg.agent.batch_size, resume=bool(args.resume))
+    except ValueError as err:
+        print(f"train.py: error: {err}", file=sys.stderr)
+        return 2
+    if args.resume and args.out and Path(args.out).absolute() != Path(args.resume).absolute():
+        print(
+            f"train.py: error: --out {args.out} and --resume {args.resume} name different "
+            "folders; --resume alone continues a run in its folder",
+            file=sys.stderr,
+        )
+        return 2
     run_dir = Path(args.resume or args.out or f"runs/{args.algo}-{args.reward}-seed{args.seed}")
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
-        probe = run_dir / ".write_test"
+        probe = run_dir / f".write_test.{distributed.process_index()}"
         probe.write_text("ok")
         probe.unlink()
     except OSError as err:
         print(f"train.py: error: run folder {run_dir} is not writable: {err}", file=sys.stderr)
         return 2
-    return train(cfg, args, run_dir)
+    if not distributed.owns_folder(run_dir):
+        # A lower-numbered process writes this shared folder; this one trains in lockstep with
+        # it (same work, same results) and writes into a scratch folder removed at exit.
+        print(f"train.py: {run_dir} is written by a lower-numbered process")
+        run_dir = distributed.scratch_dir()
+    stop = StopSignal().install()
+    try:
+        return train(cfg, args, run_dir, stop=stop, argv=argv)
+    finally:
+        stop.release()
 
 
-def train(cfg, args: Args, run_dir: Path) -> int:
-    """Run (or resume) training into `run_dir`, then export, plot and evaluate."""
+def train(
+    cfg, args: Args, run_dir: Path, stop: StopSignal | None = None, argv: list[str] | None = None
+) -> int:
+    """Run (or resume) training into `run_dir`, then export, plot and evaluate.
+
+    `stop`: its signal ends the run at the next chunk boundary with a checkpoint (exit 130/143);
+    `argv`: the command's flags, for the resume command printed then.
+    """
     import jax
     from tqdm import tqdm
 
-    from jaxnav.checkpoint import Checkpointer
+    from jaxnav import distributed
+    from jaxnav.checkpoint import Checkpointer, CheckpointError, fault_point
     from jaxnav.training import iterations_for, make_train
 
-    config_doc = {"train": config_to_dict(cfg), "preset": args.preset, **provenance(cfg.seed)}
+    stop = stop if stop is not None else StopSignal()
+    config_doc = {
+        "train": config_to_dict(cfg),
+        "preset": args.preset,
+        "run_format": RUN_FORMAT,
+        "jaxnav_version": jaxnav_version(),
+        **provenance(cfg.seed),
+    }
     config_path = run_dir / "config.json"
     if args.resume and config_path.exists():
-        old = json.loads(config_path.read_text()).get("train", {})
-        new = config_doc["train"]
-        # The budget may grow on resume; everything else must match.
-        diff = sorted(
-            k for k in set(old) | set(new) if k not in RESUMABLE_FIELDS and old.get(k) != new.get(k)
-        )
-        if diff:
+        try:
+            old = json.loads(config_path.read_text())
+        except (OSError, ValueError) as err:
             print(
-                f"train.py: error: {run_dir} was trained with a different config "
-                f"(fields differ: {', '.join(diff)}); pass the same flags to resume",
+                f"train.py: error: cannot resume {run_dir}: {config_path} is unreadable ({err}), "
+                "so the flags cannot be checked against the run's",
                 file=sys.stderr,
             )
             return 2
-    config_path.write_text(json.dumps(config_doc, indent=2))
+        # The budget may grow on resume; everything else must match.
+        diff = resume_differences(old, config_doc)
+        if diff:
+            print(
+                f"train.py: error: cannot resume {run_dir}: it was trained with a different "
+                f"config or version (config.json vs this command; fields differ: "
+                f"{'; '.join(diff)}); pass the same flags (with the jaxnav that wrote it) to "
+                "resume",
+                file=sys.stderr,
+            )
+            return 2
+        changed = {
+            k: (v, config_doc["versions"].get(k))
+            for k, v in old.get("versions", {}).items()
+            if config_doc["versions"].get(k) != v
+        }
+        if changed:
+            print(
+                "train.py: warning: package versions differ from the run's ("
+                + ", ".join(f"{k} {a} -> {b}" for k, (a, b) in changed.items())
+                + "): the resumed run may not match an uninterrupted one exactly",
+                file=sys.stderr,
+            )
+    elif args.resume and any((run_dir / "checkpoints").glob("[0-9]*")):
+        print(
+            f"train.py: warning: {config_path} is missing; the flags cannot be checked against "
+            "the run's (the checkpoint's shapes still are)",
+            file=sys.stderr,
+        )
 
     trainer = make_train(cfg)
+    print(f"train.py: {distributed.describe(trainer.mesh, cfg.num_envs)}")
+    problem = check_resources(trainer, cfg, args, run_dir)
+    if problem:
+        print(f"train.py: error: {problem}", file=sys.stderr)
+        return 2
+    write_atomic(config_path, json.dumps(config_doc, indent=2))
     runner = trainer.init(jax.random.PRNGKey(cfg.seed))
-    ckpt = Checkpointer(run_dir / "checkpoints", keep=args.keep_checkpoints)
+    ckpt = (
+        Checkpointer(run_dir / "checkpoints", keep=args.keep_checkpoints)
+        if jax.process_count() == 1
+        else distributed.no_checkpoints()
+    )
     columns = [
         "iteration",
         "env_steps",
@@ -405,13 +755,26 @@ def train(cfg, args: Args, run_dir: Path) -> int:
         "updates",
         *trainer.loss_names,
     ]
-    keep_rows = None
+    keep_rows = last_saved = None
     if args.resume and ckpt.latest_step() is not None:
-        runner, meta = ckpt.restore(like=runner)
+        try:
+            runner, meta = ckpt.restore(like=runner)
+        except CheckpointError as err:
+            ckpt.close()
+            print(f"train.py: error: cannot resume {run_dir}: {err}", file=sys.stderr)
+            return 2
+        for skipped in getattr(ckpt, "skipped", []):
+            print(f"train.py: warning: skipped unusable checkpoint {skipped}", file=sys.stderr)
         keep_rows = int(meta["metrics_rows"])
+        last_saved = int(runner.iteration)
         if meta.get("light"):
             print("train.py: resuming from a light checkpoint (no replay buffer): not exact")
-        print(f"train.py: resumed {run_dir} at iteration {int(runner.iteration)}")
+        print(
+            f"train.py: resumed {run_dir} at iteration {int(runner.iteration)} (checkpoint "
+            f"{run_dir / 'checkpoints' / str(int(runner.iteration))})"
+        )
+    elif args.resume:
+        print(f"train.py: {run_dir} has no checkpoint: starting from the beginning")
     log = MetricsLog(run_dir, columns, keep_rows=keep_rows if keep_rows is not None else 0)
     periodic = None
     if args.eval_maps and args.eval_every:
@@ -431,6 +794,8 @@ def train(cfg, args: Args, run_dir: Path) -> int:
         dynamic_ncols=True,
     )
     while True:
+        if distributed.stop_everywhere(stop):  # all processes stop at the same chunk
+            break
         done_iters = int(runner.iteration)
         if target_iters and done_iters >= target_iters:
             break
@@ -468,11 +833,28 @@ def train(cfg, args: Args, run_dir: Path) -> int:
             ckpt.save(
                 int(runner.iteration), runner, _ckpt_meta(runner, log), args.light_checkpoints
             )
+            last_saved = int(runner.iteration)
+        fault_point("pause-after-chunk", int(runner.iteration), stop=lambda: stop.requested)
     bar.close()
     if tb is not None:
         tb.close()
-    ckpt.save(int(runner.iteration), runner, _ckpt_meta(runner, log), args.light_checkpoints)
+    if int(runner.iteration) not in (0, last_saved):  # not saved at this iteration yet
+        ckpt.save(int(runner.iteration), runner, _ckpt_meta(runner, log), args.light_checkpoints)
+    saved = ckpt.latest_step()
     ckpt.close()
+    if stop.requested:
+        where = (
+            f"checkpoint: {run_dir / 'checkpoints' / str(saved)}"
+            if saved is not None
+            else "no checkpoint was written"
+        )
+        print(
+            f"train.py: stopped by {stop.name} at iteration {int(runner.iteration)}; {where}. "
+            f"Resume with:\n  {resume_command(argv, run_dir)}",
+            file=sys.stderr,
+        )
+        return stop.exit_code
+    stop.release()  # from here on (evaluation), a signal stops the process as usual
     return finish(cfg, args, run_dir, trainer, runner)
 
 
@@ -490,11 +872,12 @@ def finish(cfg, args, run_dir, trainer, runner) -> int:
     import jax
 
     from jaxnav.config import EVAL_ENV
+    from jaxnav.distributed import to_local
     from jaxnav.evaluation import evaluate_policy
     from jaxnav.export import export_actor, param_checksum
     from jaxnav.viz import plot_learning_curve
 
-    actor = runner.agent.actor_params
+    actor = to_local(runner.agent.actor_params)  # replicated over devices (and processes)
     export_actor(actor, cfg.agent, cfg.env, run_dir / "actor.npz")
     plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png")
     policy = jax.jit(lambda obs: trainer.agent.policy(actor, obs))
