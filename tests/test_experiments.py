@@ -1,0 +1,245 @@
+"""`python -m jaxnav.experiments paper`: the tiny sweep end to end, skipping and resuming.
+
+The sweep runs once per module (SAC x {ours, hu} at the `tiny` scale) in a subprocess, with
+`experiments.FAST_COMPILE_FLAGS` (compiling dominates a tiny run; XLA_FLAGS must be set before
+JAX starts) and the tests' persistent compilation cache, which later subprocesses with the same
+settings (and the notebooks' test) reuse.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import pytest
+
+from jaxnav import experiments as ex
+
+ROOT = Path(__file__).resolve().parent.parent
+SWEEP = ["paper", "--scale", "tiny", "--algos", "sac", "--rewards", "ours", "hu"]
+COMBOS = ("sac-ours-seed0", "sac-hu-seed0")
+
+
+def fast_env() -> dict[str, str]:
+    """Environment of a tiny subprocess: low XLA optimisation, the tests' compilation cache."""
+    env = dict(os.environ)
+    have = env.get("XLA_FLAGS", "").split()
+    env["XLA_FLAGS"] = " ".join([*have, *(f for f in ex.FAST_COMPILE_FLAGS if f not in have)])
+    env["JAX_COMPILATION_CACHE_DIR"] = str(jax.config.jax_compilation_cache_dir or "")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+    env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    return env
+
+
+def run_cli(out: Path, *extra: str) -> dict:
+    """`python -m jaxnav.experiments paper ...` in a subprocess; returns results.json."""
+    cmd = [sys.executable, "-m", "jaxnav.experiments", *SWEEP, "--out", str(out), "--quiet"]
+    proc = subprocess.run(
+        [*cmd, *extra], cwd=ROOT, env=fast_env(), capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return json.loads((out / "results.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("paper") / "tiny"
+    return out, run_cli(out)
+
+
+def test_tiny_sweep_writes_tables_results_and_figure(sweep):
+    out, doc = sweep
+    for name in COMBOS:
+        run = out / name
+        assert (run / "summary.json").is_file() and (run / "metrics.csv").is_file()
+        test = json.loads((run / "eval_test.json").read_text())
+        sim = json.loads((run / "eval_sim2sim.json").read_text())
+        assert set(test["maps"]) == set(ex.TEST_MAPS)
+        assert set(sim["maps"]) == set(ex.SIM2SIM_MAPS)
+        assert all(r["trials"] == ex.SCALES["tiny"].test_trials for r in test["maps"].values())
+        assert test["provenance"]["fidelity"] == "default"
+        assert sim["provenance"]["fidelity"] == "realistic"
+        assert doc["log"][name] == {
+            "train": "trained",
+            "test_eval": "evaluated",
+            "sim2sim_eval": "evaluated",
+            "train_s": doc["log"][name]["train_s"],
+            "eval_s": doc["log"][name]["eval_s"],
+            "errors": [],
+        }
+    assert doc["scale"] == "tiny" and doc["budget"]["preset"] == "smoke"
+    assert [t["number"] for t in doc["tables"]] == [4, "5"]  # SAC only: no TD3 table
+    sac = doc["tables"][0]
+    assert sac["columns"] == ["sac-hu", "sac-ours"]
+    assert [r["map"] for r in sac["rows"]] == list(ex.TEST_MAPS)
+    for row in sac["rows"]:
+        for cell in row["cells"].values():
+            lo, hi = cell["ci"]["0.95"]
+            assert 0.0 <= lo <= cell["success_rate"] <= hi <= 1.0
+            assert cell["trials"] == ex.SCALES["tiny"].test_trials
+        sig = row["significance"]
+        assert sig["next_best"] == "sac-hu" and isinstance(sig["overlap"], bool)
+        assert row["paper"]["sac-ours"] == ex.PAPER["sac"][row["map"]]["ours"]
+    assert set(doc["significance"]["table4"]) == set(ex.TEST_MAPS)
+    assert set(doc["significance"]["table5"]) == set(ex.SIM2SIM_MAPS)
+    md = (out / "tables.md").read_text()
+    assert "## Table 4: SAC" in md and "## Table 5: sim-to-sim" in md
+    assert "| Map 1 (test_1) |" in md and "SAC-Ours" in md and "[" in md
+    assert "Table 5b" not in md  # the same columns as Table 5 here
+    png = (out / "reward_curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_second_run_skips_every_combination(sweep, monkeypatch):
+    out, _ = sweep
+    from jaxnav import cli_eval, cli_train
+
+    def refuse(argv=None):
+        raise AssertionError(f"nothing should run again, got {argv}")
+
+    monkeypatch.setattr(cli_train, "main", refuse)
+    monkeypatch.setattr(cli_eval, "main", refuse)
+    before = {n: (out / n / "eval_test.json").stat().st_mtime_ns for n in COMBOS}
+    assert ex.main([*SWEEP, "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    for name in COMBOS:
+        assert doc["log"][name]["train"] == "skipped"
+        assert doc["log"][name]["test_eval"] == doc["log"][name]["sim2sim_eval"] == "skipped"
+        assert (out / name / "eval_test.json").stat().st_mtime_ns == before[name]
+
+
+def test_combination_interrupted_after_training_is_only_evaluated(sweep):
+    out, first = sweep
+    (out / "sac-hu-seed0" / "eval_test.json").unlink()  # stopped before its test-map eval
+    sim_mtime = (out / "sac-hu-seed0" / "eval_sim2sim.json").stat().st_mtime_ns
+    train_mtime = (out / "sac-hu-seed0" / "summary.json").stat().st_mtime_ns
+    doc = run_cli(out)
+    ours, hu = doc["log"]["sac-ours-seed0"], doc["log"]["sac-hu-seed0"]
+    assert (ours["train"], ours["test_eval"], ours["sim2sim_eval"]) == ("skipped",) * 3
+    assert (hu["train"], hu["test_eval"], hu["sim2sim_eval"]) == ("skipped", "evaluated", "skipped")
+    assert (out / "sac-hu-seed0" / "eval_sim2sim.json").stat().st_mtime_ns == sim_mtime
+    assert (out / "sac-hu-seed0" / "summary.json").stat().st_mtime_ns == train_mtime
+    # the same checkpoint evaluated again gives the same records
+    assert (
+        doc["combinations"]["sac-hu-seed0"]["test"] == first["combinations"]["sac-hu-seed0"]["test"]
+    )
+
+
+def test_run_folder_with_checkpoint_but_no_summary_is_resumed(sweep, monkeypatch):
+    out, _ = sweep
+    from jaxnav import cli_eval, cli_train
+
+    run = out / "sac-ours-seed0"
+    summary = (run / "summary.json").read_text()
+    calls = []
+
+    def fake_train(argv):  # stands in for the resumed run (it would only redo the summary)
+        calls.append(argv)
+        (run / "summary.json").write_text(summary)
+        return 0
+
+    def refuse(argv=None):
+        raise AssertionError(f"the evaluations are done, got {argv}")
+
+    monkeypatch.setattr(cli_train, "main", fake_train)
+    monkeypatch.setattr(cli_eval, "main", refuse)
+    (run / "summary.json").unlink()
+    assert ex.main([*SWEEP, "--out", str(out), "--quiet"]) == 0
+    assert len(calls) == 1 and calls[0][-2:] == ["--resume", str(run)]
+    assert (
+        calls[0][:-2]
+        == ex.train_argv(ex.Combo("sac", "ours", 0, run), ex.SCALES["tiny"], False)[:-2]
+    )
+    log = json.loads((out / "results.json").read_text())["log"]
+    assert log["sac-ours-seed0"]["train"] == "resumed"
+    assert log["sac-hu-seed0"]["train"] == "skipped"
+
+
+# --------------------------------------------------------------------------- no JAX work
+
+
+def _rec(k: int, n: int) -> dict:
+    from jaxnav.evaluation import rate_record
+
+    r = rate_record(k, n)
+    return {"trials": n, "successes": k, "collisions": n - k, "timeouts": 0, "stuck": 0, **r}
+
+
+def test_pooled_and_compare_mark_disjoint_intervals():
+    a = ex.pooled([{**_rec(90, 100), "success_rate": 0.9}, {**_rec(95, 100), "success_rate": 0.95}])
+    assert a["trials"] == 200 and a["successes"] == 185 and a["per_seed"] == [0.9, 0.95]
+    lo, hi = a["ci"]["0.95"]
+    assert lo < 185 / 200 < hi
+    b = ex.pooled([{**_rec(100, 200), "success_rate": 0.5}])
+    c = ex.pooled([{**_rec(20, 200), "success_rate": 0.1}])
+    s = ex.compare({"sac-hu": b, "sac-grando": c, "sac-ours": a}, "sac-ours")
+    assert s["next_best"] == "sac-hu" and not s["overlap"] and s["significant"] and s["ours_better"]
+    close = ex.pooled([{**_rec(180, 200), "success_rate": 0.9}])
+    assert ex.compare({"sac-hu": close, "sac-ours": a}, "sac-ours")["overlap"]
+    assert ex.compare({"sac-hu": b}, "sac-ours") is None
+    assert ex.compare({"sac-ours": a, "sac-hu": None}, "sac-ours") is None
+
+
+def test_train_state_and_eval_done(tmp_path):
+    c = ex.Combo("td3", "grando", 1, tmp_path / "td3-grando-seed1")
+    assert c.name == "td3-grando-seed1" and ex.train_state(c) == "new"
+    (c.run_dir / "checkpoints" / "tmp").mkdir(parents=True)
+    assert ex.train_state(c) == "new"  # no finished checkpoint step
+    (c.run_dir / "checkpoints" / "24").mkdir()
+    assert ex.train_state(c) == "resume"
+    (c.run_dir / "summary.json").write_text("{}")
+    assert ex.train_state(c) == "done"
+    maps = {s: {"trials": 3} for s in ex.TEST_MAPS}
+    c.test_json.write_text(json.dumps({"maps": maps}))
+    assert ex.eval_done(c.test_json, ex.TEST_MAPS, 3)
+    assert not ex.eval_done(c.test_json, ex.TEST_MAPS, 5)  # another scale's trial count
+    assert not ex.eval_done(c.sim2sim_json, ex.SIM2SIM_MAPS, 3)
+    resume = ex.train_argv(c, ex.SCALES["full"], resume=True)
+    assert resume[-2:] == ["--resume", str(c.run_dir)] and "--out" not in resume
+    assert resume[resume.index("--map-schedule") + 1] == "global"
+    assert ex.train_argv(c, ex.SCALES["quick"], resume=False)[-2:] == ["--out", str(c.run_dir)]
+    # a resume passes the training maps exactly as the run's config.json names them
+    absolute = [str(ex.MAPS_DIR / f"{s}.yaml") for s in ex.TRAIN_MAPS]
+    (c.run_dir / "config.json").write_text(json.dumps({"train": {"maps": absolute}}))
+    argv = ex.train_argv(c, ex.SCALES["tiny"], resume=True)
+    assert argv[argv.index("--maps") + 1 : argv.index("--maps") + 4] == absolute
+    ev = ex.eval_argv(c, ex.SCALES["full"], "sim2sim")
+    assert ev[ev.index("--fidelity") + 1] == "realistic" and ev[ev.index("--trials") + 1] == "200"
+
+
+def test_return_curve_weighs_rows_by_episodes(tmp_path):
+    csv = tmp_path / "metrics.csv"
+    csv.write_text(
+        "iteration,episodes,chunk_episodes,episode_return\n"
+        "1,0,0,\n"  # no episode yet: skipped
+        "2,1,1,10.0\n"
+        "3,4,3,0.0\n"
+        "4,14,10,1.0\n"
+    )
+    x, y = ex.return_curve(csv, window=5)
+    assert x.tolist() == [1, 4, 14]
+    assert y.tolist() == pytest.approx([10.0, 10.0 / 4, 1.0])  # rows within 5 episodes
+
+
+def test_bad_arguments_exit_2(capsys):
+    assert ex.main(["paper", "--scale", "tiny", "--rewards", "nope"]) == 2
+    assert ex.main(["paper", "--scale", "tiny", "--seeds", "0"]) == 2
+    with pytest.raises(SystemExit):
+        ex.main(["paper", "--scale", "huge"])
+    capsys.readouterr()
+
+
+def test_scales_table():
+    assert set(ex.SCALES) == {"tiny", "quick", "full"}
+    q, f = ex.SCALES["quick"], ex.SCALES["full"]
+    assert q.test_trials >= 150 and q.sim2sim_trials >= 100 and q.map_schedule == "per-robot"
+    assert (f.preset, f.test_trials, f.sim2sim_trials, f.map_schedule) == (
+        "paper",
+        500,
+        200,
+        "global",
+    )
