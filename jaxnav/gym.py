@@ -99,9 +99,7 @@ class NavVectorEnv(gymnasium.vector.VectorEnv):
                 f"got {actions.shape}"
             )
         self._key, k = jax.random.split(self._key)
-        obs, self._state, reward, terminated, truncated, info = self._step(
-            k, self._state, actions
-        )
+        obs, self._state, reward, terminated, truncated, info = self._step(k, self._state, actions)
         terminated, truncated = np.asarray(terminated), np.asarray(truncated)
         done = terminated | truncated
         infos = {name: np.asarray(info[name]) for name in INFO_KEYS}
