@@ -17,9 +17,7 @@ import dataclasses
 import datetime as _dt
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -29,7 +27,8 @@ from typing import Annotated, Any
 import numpy as np
 import tyro
 
-from jaxnav.cli_train import UsageError, provenance
+from jaxnav.cli_train import UsageError, jaxnav_version, provenance
+from jaxnav.fileio import atomic_write
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 """Run configs name training maps relative to where train.py ran (usually here)."""
@@ -425,32 +424,8 @@ def markdown_table(records: dict) -> str:
 
 
 def write_json_atomic(path: Path, doc: Any) -> Path:
-    """Write `doc` as JSON to `path` via a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=2)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def _jaxnav_version() -> str | None:
-    """The installed jaxnav distribution's version."""
-    from importlib import metadata
-
-    try:
-        return metadata.version("jaxnav")
-    except metadata.PackageNotFoundError:
-        return None
+    """Write `doc` as indented JSON to `path` atomically (see `jaxnav.fileio.atomic_write`)."""
+    return atomic_write(path, lambda f: f.write(json.dumps(doc, indent=2) + "\n"))
 
 
 def eval_provenance(p: Plan, wall_s: float, pair_files: list) -> dict:
@@ -461,7 +436,7 @@ def eval_provenance(p: Plan, wall_s: float, pair_files: list) -> dict:
 
     base = provenance(p.args.seed)
     base.update(
-        jaxnav=_jaxnav_version(),
+        jaxnav=jaxnav_version(),
         device=str(jax.devices()[0]),
         device_kind=jax.devices()[0].device_kind,
         date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

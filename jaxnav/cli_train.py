@@ -16,6 +16,8 @@ from typing import Literal
 
 import numpy as np
 
+from jaxnav.fileio import atomic_write
+
 PRESETS: dict[str, dict] = {
     "default": dict(
         hidden=(256, 256),
@@ -264,9 +266,7 @@ def provenance(seed: int) -> dict:
 
 def write_atomic(path: Path, text: str) -> None:
     """Replace `path` with `text` so that a crash leaves either the old or the new file."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, newline="")
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: f.write(text))
 
 
 def _csv_text(rows: list[list]) -> str:

@@ -7,12 +7,9 @@ it from flax actor parameters (`jaxnav.agents.networks`: `params/torso/hidden_i`
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import math
-import os
 import re
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -22,6 +19,7 @@ import numpy as np
 
 from jaxnav.agents.base import AgentConfig, Params
 from jaxnav.config import EnvConfig
+from jaxnav.fileio import atomic_write
 from jaxnav.policy_numpy import FORMAT_VERSION, METADATA_KEYS, beam_angles, layer_keys
 from jaxnav.policy_numpy import weights_checksum as _weights_checksum
 
@@ -168,17 +166,4 @@ def export_actor(
     path = Path(path)
     if path.is_dir():
         path = path / "actor.npz"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, allow_pickle=False, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda f: np.savez(f, allow_pickle=False, **arrays), binary=True)
