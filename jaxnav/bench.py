@@ -128,33 +128,43 @@ def null_entry(reason: str) -> Entry:
     return {"robot_steps_per_s": None, "reason": reason}
 
 
-def measure(runners: dict[str, Runner]) -> dict[str, Entry]:
+def time_round_robin(
+    runners: dict[str, Runner], size_label: str = "N"
+) -> tuple[dict[str, list[float]], dict[str, list[float]], dict[str, str]]:
     """Warm every runner up, then time their calls round-robin, so that all implementations see
-    the same machine load; robot-steps/s from each one's best call."""
+    the same machine load. Returns (warm-up times, timed calls, failures) per runner name; a
+    runner with `may_fail` that raises is recorded in failures and not called again."""
     warm: dict[str, list[float]] = {name: [] for name in runners}
     timed: dict[str, list[float]] = {name: [] for name in runners}
     failed: dict[str, str] = {}
 
     def once(name: str, r: Runner, into: list[float]) -> None:
+        if name in failed:
+            return
         try:
             r.carry, dt = time_call(r.call, r.carry)
         except Exception as e:  # a peer that cannot run here; jaxnav errors propagate
             if not r.may_fail:
                 raise
             failed[name] = f"{type(e).__name__}: {e}"
-            log(f"{name}: N={r.n} failed: {failed[name]}")
+            log(f"{name}: {size_label}={r.n} failed: {failed[name]}")
         else:
             into.append(dt)
 
     for name, r in runners.items():
-        log(f"{name}: N={r.n}, K={r.steps}, warm-up x{r.warmup}")
+        log(f"{name}: {size_label}={r.n}, {r.steps} per call, warm-up x{r.warmup}")
         for _ in range(r.warmup):
-            if name not in failed:
-                once(name, r, warm[name])
+            once(name, r, warm[name])
     for i in range(max((r.repeats for r in runners.values()), default=0)):
         for name, r in runners.items():
-            if i < r.repeats and name not in failed:
+            if i < r.repeats:
                 once(name, r, timed[name])
+    return warm, timed, failed
+
+
+def measure(runners: dict[str, Runner]) -> dict[str, Entry]:
+    """`time_round_robin`, then robot-steps/s from each runner's best call."""
+    warm, timed, failed = time_round_robin(runners, "N")
     entries = {}
     for name, r in runners.items():
         if name in failed:
@@ -1029,34 +1039,9 @@ def learner_null_entry(reason: str | None) -> Entry:
 
 
 def measure_median(runners: dict[str, Runner]) -> dict[str, Entry]:
-    """Like `measure`: warm every runner up, then time their calls round-robin under the same
-    load; each entry reports the MEDIAN call (`median_s`) with all times. A peer that fails
-    gets a null entry with its reason."""
-    warm: dict[str, list[float]] = {name: [] for name in runners}
-    timed: dict[str, list[float]] = {name: [] for name in runners}
-    failed: dict[str, str] = {}
-
-    def once(name: str, r: Runner, into: list[float]) -> None:
-        if name in failed:
-            return
-        try:
-            r.carry, dt = time_call(r.call, r.carry)
-        except Exception as e:  # a peer that cannot run here; jaxnav errors propagate
-            if not r.may_fail:
-                raise
-            failed[name] = f"{type(e).__name__}: {e}"
-            log(f"{name}: B={r.n} failed: {failed[name]}")
-        else:
-            into.append(dt)
-
-    for name, r in runners.items():
-        log(f"{name}: B={r.n}, {r.steps} per call, warm-up x{r.warmup}")
-        for _ in range(r.warmup):
-            once(name, r, warm[name])
-    for i in range(max((r.repeats for r in runners.values()), default=0)):
-        for name, r in runners.items():
-            if i < r.repeats:
-                once(name, r, timed[name])
+    """`time_round_robin`, then each entry reports the MEDIAN call (`median_s`) with all times.
+    A peer that fails gets a null entry with its reason."""
+    warm, timed, failed = time_round_robin(runners, "B")
     entries: dict[str, Entry] = {}
     for name, r in runners.items():
         if name in failed or not timed[name]:
