@@ -600,6 +600,48 @@ def parse_procedural(spec: str) -> list[Map]:
     return [procedural(kind, s, size[0], size[-1], res) for s in range(seed, seed + count)]
 
 
+PROCEDURAL_PREFIX = "procedural:"
+
+
+def is_procedural(spec: str | Path) -> bool:
+    """Whether a `--maps` entry is a `procedural:...` spec rather than a map file."""
+    return str(spec).startswith(PROCEDURAL_PREFIX)
+
+
+def load_maps(specs: Sequence[str | Path], root: Path | None = None) -> list[Map]:
+    """Maps from map YAML paths and `procedural:` specs (see `parse_procedural`), in order.
+
+    A relative path that does not exist as given is also tried under `root` (the repository, by
+    default, where train.py usually runs). Raises MapError naming the file or spec at fault,
+    including a missing file and two maps with the same stem (runs and evaluations key their
+    records by stem).
+    """
+    from jaxnav.maps import MapError, load_map
+
+    root = MAPS_DIR.parent if root is None else root
+    maps: list[Map] = []
+    for spec in specs:
+        if is_procedural(spec):
+            try:
+                maps.extend(parse_procedural(str(spec)))
+            except ValueError as err:
+                raise MapError(spec, "spec", "a valid procedural map spec", str(err)) from None
+            continue
+        path = Path(spec)
+        if not path.is_file() and not path.is_absolute() and (root / path).is_file():
+            path = root / path
+        if not path.is_file():
+            raise MapError(spec, "file", "an existing map YAML file", "no such file")
+        maps.append(load_map(path))
+    stems = [m.name for m in maps]
+    dupes = sorted({s for s in stems if stems.count(s) > 1})
+    if dupes:
+        raise MapError(
+            ", ".join(str(s) for s in specs), "maps", "maps with distinct stems", f"{dupes} repeat"
+        )
+    return maps
+
+
 # --------------------------------------------------------------------------- files and previews
 
 PREVIEW_PX = 600  # longest side of a preview in pixels (at most)
