@@ -30,8 +30,6 @@ import tyro
 from jaxnav.cli_train import UsageError, jaxnav_version, provenance
 from jaxnav.fileio import atomic_write
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-"""Run configs name training maps relative to where train.py ran (usually here)."""
 GIF_FRAMES = 60
 """Most frames in the `--render` GIF."""
 
@@ -131,15 +129,6 @@ def train_config_from_dict(doc: dict, where: str = "config.json"):
         raise UsageError(f"{where}: {err}") from err
 
 
-def resolve_map_path(path: str) -> Path:
-    """A map path as given, else relative to the repository root (where train.py usually runs)."""
-    p = Path(path)
-    if p.is_file() or p.is_absolute():
-        return p
-    alt = REPO_ROOT / p
-    return alt if alt.is_file() else p
-
-
 # --------------------------------------------------------------------------- checks
 
 
@@ -187,23 +176,14 @@ def _check_flags(args: Args) -> None:
 
 
 def _load_maps(paths: Sequence[str], flag: str) -> list:
-    """Maps loaded on the host; UsageError naming a missing or invalid file."""
-    from jaxnav.maps import MapError, load_map
+    """Maps loaded on the host (files or procedural specs); UsageError naming the culprit."""
+    from jaxnav.mapgen import load_maps
+    from jaxnav.maps import MapError
 
-    maps = []
-    for path in paths:
-        p = resolve_map_path(path)
-        if not p.is_file():
-            raise UsageError(f"{flag}: map file {path!r} does not exist")
-        try:
-            maps.append(load_map(p))
-        except MapError as err:
-            raise UsageError(f"{flag}: {err}") from err
-    stems = [m.name for m in maps]
-    dupes = sorted({s for s in stems if stems.count(s) > 1})
-    if dupes:
-        raise UsageError(f"{flag}: map stems must be distinct (records are keyed by stem): {dupes}")
-    return maps
+    try:
+        return load_maps(paths)
+    except MapError as err:
+        raise UsageError(f"{flag}: {err}") from err
 
 
 def _load_pairs(paths: Sequence[str], count: int) -> list:
@@ -252,14 +232,13 @@ def _plan_run(args: Args) -> Plan:
         raise UsageError(f"--run: no checkpoint in {ckpt_dir}")
     if args.checkpoint is not None and args.checkpoint not in steps:
         raise UsageError(f"--checkpoint {args.checkpoint}: not in {ckpt_dir} (have {steps})")
-    train_maps = [resolve_map_path(p) for p in train_cfg.maps]
-    for given, p in zip(train_cfg.maps, train_maps, strict=True):
-        if not p.is_file():
-            raise UsageError(
-                f"--run: training map {given!r} of {config_path} does not exist (needed to "
-                "rebuild the checkpoint's shapes; run from the folder train.py ran in)"
-            )
-    maps = _load_maps(args.map or [str(p) for p in train_maps], "--map" if args.map else "--run")
+    try:  # the training maps rebuild the checkpoint's shapes
+        train_maps = _load_maps(train_cfg.maps, "--run")
+    except UsageError as err:
+        raise UsageError(
+            f"{err} (a training map of {config_path}; run from the folder train.py ran in)"
+        ) from None
+    maps = _load_maps(args.map, "--map") if args.map else train_maps
     pairs = _load_pairs(args.pairs, len(maps))
     from jaxnav.config import fidelity_config
 
@@ -271,7 +250,7 @@ def _plan_run(args: Args) -> Plan:
         from jaxnav.export import actor_layers, param_checksum
         from jaxnav.training import make_train
 
-        trainer = make_train(train_cfg, maps=[str(p) for p in train_maps])
+        trainer = make_train(train_cfg, maps=train_maps)
         like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
         try:
             with _quiet_absl(), Checkpointer(ckpt_dir, read_only=True) as ckpt:

@@ -79,7 +79,13 @@ class Args:
     reward: str = "ours"
     """Reward strategy: ours, cimurs, cimurs_code, hu, grando (or a registered name)."""
     maps: tuple[str, ...] = ("maps/train_small.yaml",)
-    """Training map YAML files (ROS map_server format)."""
+    """Training maps: map YAML files (ROS map_server format) and/or procedural specs
+    `procedural:KIND[:seed=S][:count=N][:size=W|WxH][:res=R]` (KIND boxes, rooms or traps; e.g.
+    procedural:rooms:seed=3:count=8 draws eight fresh 20x20 m room maps, seeds 3..10)."""
+    fidelity: str = "default"
+    """Simulator fidelity: default (SPEC §2-§3) or realistic (SPEC §9: acceleration limits,
+    latency, Gaussian range noise, dropped beams, radius 0.26 m); the final evaluation uses it
+    too."""
     map_schedule: Literal["per-robot", "global"] = "per-robot"
     """per-robot: each robot redraws its map after 500 of its episodes; global: all robots switch
     each time the total episode count passes a multiple of 500 (the paper's behaviour)."""
@@ -119,7 +125,8 @@ class Args:
     light_checkpoints: bool = False
     """Leave the replay buffer out of checkpoints (smaller; resume is then not exact)."""
     eval_maps: tuple[str, ...] = ()
-    """Held-out maps evaluated during training (generalisation), logged to RUN/eval.csv."""
+    """Held-out maps (files or procedural specs, as --maps) evaluated during training
+    (generalisation), logged to RUN/eval.csv."""
     eval_every: int = 0
     """Iterations between evaluations on --eval-maps (0 = never; rounded to log_every)."""
     periodic_eval_trials: int = 60
@@ -164,7 +171,7 @@ class UsageError(ValueError):
 def build_config(args: Args):
     """(TrainConfig, effective settings dict) from flags over the preset; UsageError if invalid."""
     from jaxnav.agents import AgentConfig
-    from jaxnav.config import EnvConfig
+    from jaxnav.config import FIDELITIES, EnvConfig, fidelity_config
     from jaxnav.rewards import available_rewards
     from jaxnav.training import TrainConfig
 
@@ -181,10 +188,8 @@ def build_config(args: Args):
     settings.setdefault("total_episodes", 0)
     if args.reward not in available_rewards():
         raise UsageError(f"--reward {args.reward!r}: expected one of {available_rewards()}")
-    for flag, paths in (("--maps", args.maps), ("--eval-maps", args.eval_maps)):
-        for path in paths:
-            if not Path(path).is_file():
-                raise UsageError(f"{flag}: map file {path!r} does not exist")
+    if args.fidelity not in FIDELITIES:
+        raise UsageError(f"--fidelity {args.fidelity!r}: expected one of {tuple(FIDELITIES)}")
     if args.eval_every < 0 or args.periodic_eval_trials < 1:
         raise UsageError("--eval-every must be >= 0 and --periodic-eval-trials >= 1")
     if not settings["total_steps"] and not settings["total_episodes"]:
@@ -193,7 +198,9 @@ def build_config(args: Args):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     try:
-        env = EnvConfig(reward=args.reward, map_schedule=args.map_schedule)
+        env = fidelity_config(
+            args.fidelity, EnvConfig(reward=args.reward, map_schedule=args.map_schedule)
+        )
         agent = AgentConfig(
             algo=args.algo, hidden=tuple(settings["hidden"]), batch_size=settings["batch_size"]
         )
@@ -223,6 +230,18 @@ def build_config(args: Args):
             f"transitions for {cfg.num_envs} robots)"
         )
     return cfg
+
+
+def load_run_maps(specs: tuple[str, ...], flag: str) -> list:
+    """The Maps of `--maps` / `--eval-maps` (files and procedural specs); UsageError naming the
+    file or spec at fault. Called before anything compiles."""
+    from jaxnav.mapgen import load_maps
+    from jaxnav.maps import MapError
+
+    try:
+        return load_maps(specs)
+    except MapError as err:
+        raise UsageError(f"{flag}: {err}") from err
 
 
 def config_to_dict(cfg) -> dict:
@@ -326,13 +345,15 @@ class PeriodicEval:
 
     COLUMNS = ["iteration", "env_steps", "map", "success_rate", "collision_rate", "timeout_rate"]
 
-    def __init__(self, trainer, args: Args, run_dir: Path, resume_iteration: int | None):
+    def __init__(
+        self, trainer, args: Args, maps: list, run_dir: Path, resume_iteration: int | None
+    ):
         from jaxnav.config import EVAL_ENV
         from jaxnav.evaluation import Evaluator
 
         cfg = dataclasses.replace(trainer.cfg.env, max_steps=EVAL_ENV.max_steps)
         self.evaluator = Evaluator(
-            trainer.agent.policy, list(args.eval_maps), cfg, args.periodic_eval_trials, seed=0
+            trainer.agent.policy, maps, cfg, args.periodic_eval_trials, seed=0
         )
         self.path = run_dir / "eval.csv"
         kept = []
@@ -626,6 +647,8 @@ def main(argv: list[str] | None = None) -> int:
     args = resolve_run_options(tyro.cli(Args, args=argv))
     try:
         cfg = build_config(args)
+        maps = load_run_maps(args.maps, "--maps")
+        eval_maps = load_run_maps(args.eval_maps, "--eval-maps") if args.eval_maps else []
     except UsageError as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 2
@@ -660,18 +683,25 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = distributed.scratch_dir()
     stop = StopSignal().install()
     try:
-        return train(cfg, args, run_dir, stop=stop, argv=argv)
+        return train(cfg, args, run_dir, stop=stop, argv=argv, maps=maps, eval_maps=eval_maps)
     finally:
         stop.release()
 
 
 def train(
-    cfg, args: Args, run_dir: Path, stop: StopSignal | None = None, argv: list[str] | None = None
+    cfg,
+    args: Args,
+    run_dir: Path,
+    stop: StopSignal | None = None,
+    argv: list[str] | None = None,
+    maps: list | None = None,
+    eval_maps: list | None = None,
 ) -> int:
     """Run (or resume) training into `run_dir`, then export, plot and evaluate.
 
     `stop`: its signal ends the run at the next chunk boundary with a checkpoint (exit 130/143);
-    `argv`: the command's flags, for the resume command printed then.
+    `argv`: the command's flags, for the resume command printed then; `maps` / `eval_maps`: the
+    loaded Maps of `cfg.maps` / `args.eval_maps` (loaded here when None).
     """
     import jax
     from tqdm import tqdm
@@ -729,7 +759,10 @@ def train(
             file=sys.stderr,
         )
 
-    trainer = make_train(cfg)
+    maps = maps if maps is not None else load_run_maps(cfg.maps, "--maps")
+    if eval_maps is None:
+        eval_maps = load_run_maps(args.eval_maps, "--eval-maps") if args.eval_maps else []
+    trainer = make_train(cfg, maps)
     print(f"train.py: {distributed.describe(trainer.mesh, cfg.num_envs)}")
     problem = check_resources(trainer, cfg, args, run_dir)
     if problem:
@@ -779,7 +812,7 @@ def train(
     periodic = None
     if args.eval_maps and args.eval_every:
         resumed_at = int(runner.iteration) if keep_rows is not None else None
-        periodic = PeriodicEval(trainer, args, run_dir, resumed_at)
+        periodic = PeriodicEval(trainer, args, eval_maps, run_dir, resumed_at)
     eval_every = math.ceil(args.eval_every / args.log_every) * args.log_every
     tb = tensorboard_writer(run_dir)
 
@@ -855,7 +888,7 @@ def train(
         )
         return stop.exit_code
     stop.release()  # from here on (evaluation), a signal stops the process as usual
-    return finish(cfg, args, run_dir, trainer, runner)
+    return finish(cfg, args, run_dir, trainer, runner, maps)
 
 
 def _ckpt_meta(runner, log: MetricsLog) -> dict:
@@ -867,7 +900,7 @@ def _ckpt_meta(runner, log: MetricsLog) -> dict:
     }
 
 
-def finish(cfg, args, run_dir, trainer, runner) -> int:
+def finish(cfg, args, run_dir, trainer, runner, maps: list) -> int:
     """Export the actor, draw the learning curve, evaluate on the training maps, write summary."""
     import jax
 
@@ -882,7 +915,7 @@ def finish(cfg, args, run_dir, trainer, runner) -> int:
     plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png")
     policy = jax.jit(lambda obs: trainer.agent.policy(actor, obs))
     eval_cfg = dataclasses.replace(cfg.env, max_steps=EVAL_ENV.max_steps)
-    records = evaluate_policy(policy, list(cfg.maps), eval_cfg, trials=args.eval_trials, seed=0)
+    records = evaluate_policy(policy, maps, eval_cfg, trials=args.eval_trials, seed=0)
     summary = {
         "eval": records,
         "devices": jax.device_count(),
@@ -892,7 +925,7 @@ def finish(cfg, args, run_dir, trainer, runner) -> int:
         "env_steps": int(runner.env_steps),
         "episodes": int(runner.episodes),
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2))
     for stem, rec in records.items():
         lo, hi = rec["ci"]["0.95"]
         print(

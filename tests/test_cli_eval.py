@@ -351,3 +351,28 @@ def test_eval_py_script_help_and_subprocess_exit_code(tmp_path: Path) -> None:
     )
     assert proc.returncode == 2 and "does not exist" in proc.stderr
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_a_run_on_procedural_maps_at_realistic_fidelity_evaluates_the_same_way(
+    tmp_path: Path,
+) -> None:
+    """train.py's --maps takes procedural specs and --fidelity picks the training simulator;
+    eval.py --run rebuilds the procedural maps from config.json."""
+    from jaxnav.cli_eval import Args, plan
+    from jaxnav.cli_train import main as train_main
+
+    run = tmp_path / "run"
+    flags = ["--preset", "smoke", "--total-steps", "16", "--eval-trials", "2", "--out", str(run)]
+    flags += ["--maps", "procedural:boxes:size=8:count=2", "--fidelity", "realistic"]
+    assert train_main(flags) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert sorted(summary["eval"]) == ["boxes_s0", "boxes_s1"]
+    p = plan(Args(run=str(run)))
+    assert [m.name for m in p.maps] == ["boxes_s0", "boxes_s1"]
+    assert p.maps[0].size_m == pytest.approx((8.0, 8.0))
+    trained_env = json.loads((run / "config.json").read_text())["train"]["env"]
+    assert trained_env["range_noise_std"] > 0 and trained_env["latency_substeps"] > 0
+    # eval.py's own --fidelity picks the evaluation simulator (default: the paper's).
+    assert p.env_cfg.range_noise_std == 0 and p.env_cfg.latency_substeps == 0
+    realistic = plan(Args(run=str(run), fidelity="realistic")).env_cfg
+    assert realistic.range_noise_std == trained_env["range_noise_std"]

@@ -86,7 +86,9 @@ def test_smoke_run_writes_the_run_folder_and_resume_is_exact(tmp_path: Path) -> 
         (["--reward", "nope"], "--reward 'nope'"),
         (["--batch-size", "5000", "--buffer-size", "1000"], "batch_size"),
         (["--num-envs", "0"], "num_envs"),
-        (["--maps", "maps/missing.yaml"], "does not exist"),
+        (["--maps", "maps/missing.yaml"], "maps/missing.yaml: field 'file'"),
+        (["--maps", "procedural:nope"], "procedural:nope"),
+        (["--fidelity", "nope"], "--fidelity 'nope'"),
         (["--total-steps", "0", "--total-episodes", "0"], "--total-steps or --total-episodes"),
     ],
 )
@@ -94,7 +96,16 @@ def test_bad_flags_fail_before_compiling(tmp_path: Path, flags, message: str) ->
     proc = train("--preset", "smoke", *flags, "--out", str(tmp_path / "r"), check=False)
     assert proc.returncode == 2
     assert message in proc.stderr
-    assert not (tmp_path / "r" / "config.json").exists()
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_broken_map_file_is_named_and_leaves_no_run_folder(tmp_path: Path) -> None:
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("- just\n- a list\n")
+    proc = train("--preset", "smoke", "--maps", str(broken), "--out", str(tmp_path / "r"), check=False)
+    assert proc.returncode == 2
+    assert "broken.yaml" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "r").exists()
 
 
 def test_resume_refuses_a_different_config(tmp_path: Path) -> None:
