@@ -102,7 +102,9 @@ def test_bad_flags_fail_before_compiling(tmp_path: Path, flags, message: str) ->
 def test_a_broken_map_file_is_named_and_leaves_no_run_folder(tmp_path: Path) -> None:
     broken = tmp_path / "broken.yaml"
     broken.write_text("- just\n- a list\n")
-    proc = train("--preset", "smoke", "--maps", str(broken), "--out", str(tmp_path / "r"), check=False)
+    proc = train(
+        "--preset", "smoke", "--maps", str(broken), "--out", str(tmp_path / "r"), check=False
+    )
     assert proc.returncode == 2
     assert "broken.yaml" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "r").exists()
