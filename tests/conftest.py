@@ -11,3 +11,15 @@ _CACHE = Path(
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+# Hypothesis profiles: `ci` (the default: a short run of every fuzz test) and `long` (the hand-run
+# profile of at least 1000 cases per fuzz test: `pytest tests/test_fuzz.py tests/test_maps.py
+# --hypothesis-profile=long`, or HYPOTHESIS_PROFILE=long).
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+_FUZZ_HEALTH = [HealthCheck.too_slow, HealthCheck.data_too_large]
+settings.register_profile("ci", max_examples=40, deadline=None, suppress_health_check=_FUZZ_HEALTH)
+settings.register_profile(
+    "long", max_examples=1000, deadline=None, suppress_health_check=_FUZZ_HEALTH
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from PIL import Image
 from scipy import ndimage
@@ -491,8 +491,7 @@ def yaml_text(draw) -> str:
     return text
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(text=yaml_text(), image=image_bytes())
+@given(text=yaml_text(), image=image_bytes())  # examples: the hypothesis profile (conftest.py)
 def test_fuzz_load_map_returns_map_or_map_error(text: str, image: bytes) -> None:
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "m.yaml"
