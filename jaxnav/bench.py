@@ -1360,10 +1360,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--torch-compile", action="store_true",
         help="also time the torch peer under torch.compile (minutes of compiling per batch size)",
     )  # fmt: skip
-    from jaxnav import bench_scaling
-
-    bench_scaling.add_parser(sub)  # `scaling`: training throughput against the device count
+    for module in EXTRA_BENCHES.values():
+        module().add_parser(sub)
     return parser
+
+
+def _module(name: str):
+    return lambda: importlib.import_module(f"jaxnav.{name}")
+
+
+EXTRA_BENCHES = {
+    "scaling": _module("bench_scaling"),  # training throughput against the device count
+    "soak": _module("bench_soak"),  # random-action soak over every bundled map (issue 6.5)
+}
+"""Benchmarks in modules of their own: each has `add_parser(sub)` and `run(args) -> dict`, and
+may have `exit_status(doc) -> int`."""
 
 
 @contextlib.contextmanager
@@ -1386,16 +1397,20 @@ def stdout_to_stderr():
 def main(argv: list[str] | None = None) -> None:
     """Parse flags, run the benchmark with stdout sent to stderr, print the JSON on stdout."""
     args = build_parser().parse_args(argv)
+    status = 0
     with stdout_to_stderr() as real_stdout:
         if args.bench == "learner":  # one line: the last stdout line is the whole document
             real_stdout.write(json.dumps(run_learner(args)) + "\n")
-        elif args.bench == "scaling":  # one line too (`jaxnav.bench_scaling`)
-            from jaxnav import bench_scaling
-
-            real_stdout.write(json.dumps(bench_scaling.run(args)) + "\n")
+        elif args.bench in EXTRA_BENCHES:  # one line too
+            module = EXTRA_BENCHES[args.bench]()
+            doc = module.run(args)
+            real_stdout.write(json.dumps(doc) + "\n")
+            status = getattr(module, "exit_status", lambda _: 0)(doc)
         else:
             json.dump(run_env(args), real_stdout, indent=2)
             real_stdout.write("\n")
+    if status:
+        sys.exit(status)
 
 
 if __name__ == "__main__":

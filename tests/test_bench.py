@@ -76,3 +76,51 @@ def test_bench_learner_quick_prints_json_with_headline_keys():
         assert key in doc and doc[key] is None and doc[f"{key}_reason"]  # not run: says why
     assert doc["results"]["torch"]["1024"]["updates_per_s"] is None
     assert set(doc["meets_targets"]) == {"fraction_of_peak_1024", "speedup_vs_torch_256"}
+
+
+def test_bench_soak_over_every_bundled_map_counts_no_violation(capfd):
+    """`python -m jaxnav.bench soak`, tiny: every bundled map gets episodes, nothing is counted."""
+    from jaxnav import bench_soak
+    from jaxnav.bench import main
+
+    argv = ["soak", "--robots", "32", "--robot-steps", "8192", "--switch-every", "1"]
+    main([*argv, "--no-progress"])  # exits (SystemExit 1) on any violation
+    doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])  # fd-level stdout
+    assert doc["bench"] == "soak" and doc["ok"] and doc["finite_final_state"]
+    assert doc["robot_steps"] == 8192 and doc["steps_per_robot"] == 256
+    assert set(doc["violations"]) == set(bench_soak.VIOLATIONS)
+    assert not any(doc["violations"].values())
+    stems = sorted(p.stem for p in bench_soak.bundled_maps())
+    assert len(stems) == 8 and sorted(doc["maps"]) == stems
+    assert all(doc["episodes_per_map"][s] > 0 for s in stems), doc["episodes_per_map"]
+    assert sum(doc["episodes"].values()) == sum(doc["episodes_per_map"].values())
+
+
+def test_soak_violations_detects_each_broken_invariant():
+    """The soak's counters are not vacuous: a NaN, an out-of-range beam, a robot outside its map
+    and a robot inside a wall are each counted."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxnav import make_env
+    from jaxnav.bench_soak import VIOLATIONS, violations
+    from jaxnav.config import EnvConfig
+
+    env, params = make_env([str(REPO / "maps" / "train_small.yaml")], EnvConfig())
+    obs, state = env.batch_reset(jax.random.PRNGKey(0), params, 4)
+    info = {"final_obs": obs, "gain": jnp.zeros(4), "distance": jnp.ones(4)}
+    reward = jnp.zeros(4)
+
+    def counts(obs=obs, state=state, reward=reward):
+        found = violations(env, params, state, obs, reward, info).tolist()
+        return dict(zip(VIOLATIONS, found, strict=True))
+
+    assert counts() == dict.fromkeys(VIOLATIONS, 0)
+    assert counts(reward=reward.at[1].set(jnp.nan))["nonfinite"] == 1
+    assert counts(obs=obs.at[2, -1].set(1.5))["obs_out_of_range"] == 1
+    outside = state.replace(pose=state.pose.at[0, 0].set(-5.0))
+    assert counts(state=outside)["outside_map"] == 1
+    # The map's border is wall: a robot centred on the lower-left corner cell overlaps it.
+    origin = params.bank.origin[0]
+    in_wall = state.replace(pose=state.pose.at[3, :2].set(origin + 0.01))
+    assert counts(state=in_wall)["overlapping"] == 1
