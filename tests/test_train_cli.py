@@ -41,7 +41,7 @@ def rows(path: Path) -> list[list[str]]:
         return list(csv.reader(f))
 
 
-def test_smoke_run_writes_the_run_folder_and_resume_is_exact(tmp_path: Path) -> None:
+def test_smoke_run_writes_the_run_folder_and_resume_and_rerun_are_exact(tmp_path: Path) -> None:
     whole, part = tmp_path / "whole", tmp_path / "part"
     train(*SMOKE, *PERIODIC, "--total-steps", "1600", "--out", str(whole))
     for name in (
@@ -78,6 +78,16 @@ def test_smoke_run_writes_the_run_folder_and_resume_is_exact(tmp_path: Path) -> 
     assert len(rows(whole / "metrics.csv")) == 1 + 4
     assert rows(part / "eval.csv") == rows(whole / "eval.csv")
     assert [r[0] for r in rows(whole / "eval.csv")[1:]] == ["100", "200"]
+    # Reproducibility (CPU): the resumed run and a second uninterrupted run with the same seed
+    # write byte-identical metrics.csv and the same parameters.
+    again = tmp_path / "again"
+    train(*SMOKE, *PERIODIC, "--total-steps", "1600", "--out", str(again))
+    for other in (part, again):
+        assert (other / "metrics.csv").read_bytes() == (whole / "metrics.csv").read_bytes()
+    assert (
+        json.loads((again / "summary.json").read_text())["param_checksum"]
+        == (summary["param_checksum"])
+    )
 
 
 @pytest.mark.parametrize(
