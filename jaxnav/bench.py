@@ -1372,6 +1372,7 @@ def _module(name: str):
 EXTRA_BENCHES = {
     "scaling": _module("bench_scaling"),  # training throughput against the device count
     "soak": _module("bench_soak"),  # random-action soak over every bundled map (issue 6.5)
+    "gpu": _module("bench_gpu"),  # the accelerator check: env speed, time to 90 % on test_1
 }
 """Benchmarks in modules of their own: each has `add_parser(sub)` and `run(args) -> dict`, and
 may have `exit_status(doc) -> int`."""

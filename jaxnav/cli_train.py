@@ -30,6 +30,7 @@ PRESETS: dict[str, dict] = {
         delayed_reward=True,
     ),
     "smoke": dict(
+        maps=("maps/train_small.yaml",),
         hidden=(32, 32),
         num_envs=8,
         updates_per_iter=1,
@@ -40,6 +41,18 @@ PRESETS: dict[str, dict] = {
         eval_trials=30,
         log_every=50,
         checkpoint_every=200,
+    ),
+    "gpu": dict(
+        hidden=(256, 256),
+        num_envs=1024,
+        updates_per_iter=16,
+        batch_size=1024,
+        buffer_size=2_000_000,
+        warmup_steps=20_000,
+        total_steps=50_000_000,
+        delayed_reward=True,
+        log_every=50,
+        checkpoint_every=1000,
     ),
     "paper": dict(
         hidden=(512, 512, 512),
@@ -53,8 +66,14 @@ PRESETS: dict[str, dict] = {
 }
 """`default`: sized for a laptop CPU (2x256 networks, 32 robots, four updates per iteration,
 delayed terminal rewards: chosen by measurement, see README "Training results");
-`smoke`: seconds, for tests and CI; `paper`: SPEC §7 exactly (3x512, batch 256, one update per
-collected transition, 20 000 episodes), for accelerators."""
+`smoke`: seconds, for tests and CI, on train_small only; `gpu`: one accelerator (1024 robots,
+16 updates of batch 1024 per iteration; a starting point, not yet measured on a GPU: run
+`python -m jaxnav.bench gpu`); `paper`: SPEC §7 exactly (3x512, batch 256, one update per
+collected transition, 20 000 episodes), for accelerators. Presets without `maps` train on
+TRAIN_MAPS."""
+
+TRAIN_MAPS = ("maps/train_small.yaml", "maps/train_medium.yaml", "maps/train_large.yaml")
+"""The bundled training maps (SPEC §9), the default of every preset but smoke."""
 
 
 @dataclass
@@ -63,8 +82,10 @@ class Args:
 
     Unset flags take the preset's value. Presets: default (laptop CPU: 2x256 networks, 32 robots,
     four updates per iteration, delayed terminal rewards, 256k transitions; smaller networks than
-    the paper's as they are faster per update on a CPU), smoke (seconds; tests), paper (SPEC §7:
-    3x512, one update per transition, 20 000 episodes; for accelerators).
+    the paper's as they are faster per update on a CPU), smoke (seconds; tests; train_small only),
+    gpu (one accelerator: 1024 robots, 16 updates of batch 1024 per iteration; not yet measured
+    on a GPU), paper (SPEC §7: 3x512, one update per transition, 20 000 episodes; accelerators).
+    Every preset but smoke trains on the three bundled training maps.
 
     Ctrl-C (SIGINT) or SIGTERM: checkpoint at the end of the current chunk, print the resume
     command, exit 130 / 143 (a second signal stops at once; the last checkpoint stays usable).
@@ -72,14 +93,15 @@ class Args:
     little memory or disk, 3 non-finite loss, 130/143 stopped by a signal (resumable).
     """
 
-    preset: Literal["default", "smoke", "paper"] = "default"
+    preset: Literal["default", "smoke", "gpu", "paper"] = "default"
     """Base settings the other flags override."""
     algo: Literal["sac", "td3"] = "sac"
     """Learning algorithm."""
     reward: str = "ours"
     """Reward strategy: ours, cimurs, cimurs_code, hu, grando (or a registered name)."""
-    maps: tuple[str, ...] = ("maps/train_small.yaml",)
-    """Training maps: map YAML files (ROS map_server format) and/or procedural specs
+    maps: tuple[str, ...] = ()
+    """Training maps (default: the preset's; the three bundled training maps, smoke: train_small):
+    map YAML files (ROS map_server format) and/or procedural specs
     `procedural:KIND[:seed=S][:count=N][:size=W|WxH][:res=R]` (KIND boxes, rooms or traps; e.g.
     procedural:rooms:seed=3:count=8 draws eight fresh 20x20 m room maps, seeds 3..10)."""
     fidelity: str = "default"
@@ -155,13 +177,19 @@ RUN_DEFAULTS = {"log_every": 500, "checkpoint_every": 5000, "eval_trials": 200}
 
 
 def resolve_run_options(args: Args) -> Args:
-    """`args` with the host-loop options filled from the preset or RUN_DEFAULTS."""
+    """`args` with the host-loop options and the maps filled from the preset or RUN_DEFAULTS."""
     preset = PRESETS[args.preset]
     filled = {
         k: getattr(args, k) if getattr(args, k) is not None else preset.get(k, default)
         for k, default in RUN_DEFAULTS.items()
     }
+    filled["maps"] = training_maps(args)
     return dataclasses.replace(args, **filled)
+
+
+def training_maps(args: Args) -> tuple[str, ...]:
+    """--maps, or the preset's maps when the flag is not given."""
+    return tuple(args.maps) or tuple(PRESETS[args.preset].get("maps", TRAIN_MAPS))
 
 
 class UsageError(ValueError):
@@ -207,7 +235,7 @@ def build_config(args: Args):
         cfg = TrainConfig(
             env=env,
             agent=agent,
-            maps=tuple(args.maps),
+            maps=training_maps(args),
             num_envs=settings["num_envs"],
             updates_per_iter=settings["updates_per_iter"],
             buffer_size=settings["buffer_size"],

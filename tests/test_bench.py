@@ -1,10 +1,12 @@
-"""Smoke test of `python -m jaxnav.bench env --quick --skip-peers`: one JSON document on stdout
-with positive jaxnav numbers (no timing thresholds: the machine may be shared)."""
+"""Smoke tests of `python -m jaxnav.bench` (env, learner, soak, gpu): one JSON document on stdout
+with the expected fields and sane values (no timing thresholds: the machine may be shared)."""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -124,3 +126,22 @@ def test_soak_violations_detects_each_broken_invariant():
     origin = params.bank.origin[0]
     in_wall = state.replace(pose=state.pose.at[3, :2].set(origin + 0.01))
     assert counts(state=in_wall)["overlapping"] == 1
+
+
+def test_bench_gpu_tiny_runs_both_parts(capfd):
+    """`python -m jaxnav.bench gpu --tiny`: the accelerator check at CPU sizes stays working."""
+    from jaxnav.bench import main
+
+    main(["gpu", "--tiny", "--sizes", "16", "32", "--train-budget-s", "5", "--eval-trials", "4"])
+    doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])
+    assert doc["bench"] == "gpu" and doc["tiny"]
+    assert sorted(doc["env"], key=int) == ["16", "32"]
+    assert all(e["robot_steps_per_s"] > 0 and e["checksum_finite"] for e in doc["env"].values())
+    train = doc["train"]
+    assert train["config"]["maps"] == ["train_small", "train_medium", "train_large"]
+    assert train["curve"] and train["env_steps"] > 0 and train["losses_finite"]
+    point = train["curve"][-1]
+    rates = ("success_rate", "collision_rate", "timeout_rate")
+    assert sum(point[k] for k in rates) == pytest.approx(1)
+    assert train["reached"] == (train["time_to_target_s"] is not None)
+    assert train["best"]["success_rate"] == max(p["success_rate"] for p in train["curve"])
