@@ -22,11 +22,11 @@ PRESETS: dict[str, dict] = {
     "default": dict(
         hidden=(256, 256),
         num_envs=32,
-        updates_per_iter=4,
+        updates_per_iter=2,
         batch_size=256,
         buffer_size=1_000_000,
         warmup_steps=10_000,
-        total_steps=256_000,
+        total_steps=512_000,
         delayed_reward=True,
     ),
     "smoke": dict(
@@ -64,7 +64,8 @@ PRESETS: dict[str, dict] = {
         total_episodes=20_000,
     ),
 }
-"""`default`: sized for a laptop CPU (2x256 networks, 32 robots, four updates per iteration,
+"""`default`: sized for a laptop CPU (2x256 networks, 32 robots, two updates per iteration,
+512 k transitions on the three training maps: the quick sweep's budget,
 delayed terminal rewards: chosen by measurement, see README "Training results");
 `smoke`: seconds, for tests and CI, on train_small only; `gpu`: one accelerator (1024 robots,
 16 updates of batch 1024 per iteration; a starting point, not yet measured on a GPU: run
@@ -81,7 +82,7 @@ class Args:
     """Train a LiDAR navigation policy (SAC or TD3) on occupancy maps.
 
     Unset flags take the preset's value. Presets: default (laptop CPU: 2x256 networks, 32 robots,
-    four updates per iteration, delayed terminal rewards, 256k transitions; smaller networks than
+    two updates per iteration, delayed terminal rewards, 512k transitions; smaller networks than
     the paper's as they are faster per update on a CPU), smoke (seconds; tests; train_small only),
     gpu (one accelerator: 1024 robots, 16 updates of batch 1024 per iteration; not yet measured
     on a GPU), paper (SPEC §7: 3x512, one update per transition, 20 000 episodes; accelerators).
