@@ -20,7 +20,7 @@ from jaxnav.mapbank import MapBank, as_bank, collision_window
 from jaxnav.rewards import RewardInputs, get_reward
 from jaxnav.sim.kinematics import actuate, move, move_profile, wrap_angle
 from jaxnav.sim.knowledge import make_knowledge_grid, update_knowledge
-from jaxnav.sim.lidar import decimate, scan_bank
+from jaxnav.sim.lidar import decimate, scan_bank, scan_bank_with_returns
 from jaxnav.sim.spawn import sample_start_goal
 
 
@@ -175,10 +175,14 @@ class NavEnv:
         return pose, velocity, command, collided, reached, action
 
     def _sense(self, key, state: EnvState, params: EnvParams):
-        """Scan at the state's pose and update its grid: (state, ranges [684], gain)."""
-        ranges = self._scan(key, params, state.map_id, state.pose)
+        """Scan at the state's pose and update its grid: (state, ranges [684], gain). A dropped
+        beam (realistic fidelity) reads max range but marks no cell: it observed nothing."""
+        ranges, returned = scan_bank_with_returns(
+            params.bank, state.map_id, state.pose, self.cfg, key, noise=params.range_noise
+        )
+        seen_to = jnp.where(returned, ranges, 0.0)
         known, gain = update_knowledge(
-            self.knowledge, state.known, params.bank, state.map_id, state.pose, ranges, self.cfg
+            self.knowledge, state.known, params.bank, state.map_id, state.pose, seen_to, self.cfg
         )
         state = state.replace(known=known, lidar_min=decimate(ranges, self.cfg))
         return state, ranges, gain

@@ -222,3 +222,22 @@ def test_radius_sets_collision_and_spawn_clearance(real, ideal) -> None:
     to_wall = np.minimum(pts - wall, (8.0 - wall) - pts).min()
     assert to_wall >= 0.26 + REALISTIC.spawn_margin - 1e-6
     assert to_wall < 0.26 + REALISTIC.spawn_margin + 0.1  # the clearance is not much larger
+
+
+def test_dropped_beams_add_no_knowledge() -> None:
+    """A dropped beam reads max range but observed nothing: it must not mark the cells behind
+    the wall it would have hit (the gain G would be inflated). With dropout only (no range
+    noise), every scan's known cells are a subset of the exact scan's."""
+    maps = ["maps/train_medium.yaml"]  # rooms and walls: much lies behind a wall
+    exact_env, params = make_env(maps, EnvConfig(range_noise=0.0))
+    drop_env, _ = make_env(maps, EnvConfig(range_noise=0.0, beam_dropout=0.3))
+    keys = jax.random.split(jax.random.PRNGKey(5), 16)
+    starts = jax.vmap(lambda k: sample_start_goal(k, params.bank, 0, 1.0))(keys)
+
+    def known(env, key, pose, goal):
+        return env.reset_to(key, params, 0, pose, goal)[1].known
+
+    exact = jax.vmap(lambda k, p, g: known(exact_env, k, p, g))(keys, *starts)
+    dropped = jax.vmap(lambda k, p, g: known(drop_env, k, p, g))(keys, *starts)
+    assert not jnp.any(dropped & ~exact), int(jnp.sum(dropped & ~exact))
+    assert jnp.sum(dropped) < jnp.sum(exact)  # some cells went unseen this step

@@ -136,9 +136,23 @@ def scan_bank(
     noise of std `cfg.range_noise_std`, clipped to [0, max_range]; then each beam is dropped
     (reads max_range) with probability `cfg.beam_dropout`. Without a key: the exact ranges.
     """
+    return scan_bank_with_returns(bank, map_id, pose, cfg, key, noise)[0]
+
+
+def scan_bank_with_returns(
+    bank: MapBank,
+    map_id: jax.Array,
+    pose: jax.Array,
+    cfg: EnvConfig,
+    key: jax.Array | None = None,
+    noise: jax.Array | float = None,
+) -> tuple[jax.Array, jax.Array]:
+    """`scan_bank`'s ranges [num_beams] and which beams returned [num_beams] bool (False: dropped,
+    the reading is max_range but nothing was observed along it)."""
     ranges = cast_rays(
         bank, map_id, pose[:2], pose[2], beam_offsets(cfg), cfg.max_range, cfg.lidar_schedule
     )
+    returned = jnp.ones(ranges.shape, bool)
     if key is not None:
         realistic = cfg.range_noise_std > 0 or cfg.beam_dropout > 0
         # The default sensor keeps using `key` itself, so its noise is unchanged.
@@ -149,9 +163,9 @@ def scan_bank(
             ranges = ranges + cfg.range_noise_std * jax.random.normal(k_gauss, ranges.shape)
         ranges = jnp.clip(ranges, 0.0, cfg.max_range)
         if cfg.beam_dropout > 0:
-            dropped = jax.random.bernoulli(k_drop, cfg.beam_dropout, ranges.shape)
-            ranges = jnp.where(dropped, jnp.float32(cfg.max_range), ranges)
-    return ranges
+            returned = ~jax.random.bernoulli(k_drop, cfg.beam_dropout, ranges.shape)
+            ranges = jnp.where(returned, ranges, jnp.float32(cfg.max_range))
+    return ranges, returned
 
 
 def lidar_scan(map_, pose, cfg: EnvConfig | None = None, key=None, map_id=0) -> jax.Array:
