@@ -1373,6 +1373,7 @@ EXTRA_BENCHES = {
     "scaling": _module("bench_scaling"),  # training throughput against the device count
     "soak": _module("bench_soak"),  # random-action soak over every bundled map (issue 6.5)
     "gpu": _module("bench_gpu"),  # the accelerator check: env speed, time to 90 % on test_1
+    "eval": _module("bench_eval"),  # eval.py's protocol, worst case: 500 trials x 1500 steps
 }
 """Benchmarks in modules of their own: each has `add_parser(sub)` and `run(args) -> dict`, and
 may have `exit_status(doc) -> int`."""

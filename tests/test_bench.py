@@ -145,3 +145,15 @@ def test_bench_gpu_tiny_runs_both_parts(capfd):
     assert sum(point[k] for k in rates) == pytest.approx(1)
     assert train["reached"] == (train["time_to_target_s"] is not None)
     assert train["best"]["success_rate"] == max(p["success_rate"] for p in train["curve"])
+
+
+def test_bench_eval_worst_case_runs_every_trial_to_the_timeout(capfd):
+    """`python -m jaxnav.bench eval`, tiny: the standing-still actor makes every trial time out,
+    so the timing is the protocol's worst case."""
+    from jaxnav.bench import main
+
+    main(["eval", "--trials", "4", "--max-steps", "20", "--hidden", "16", "16"])
+    doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])
+    assert doc["bench"] == "eval" and doc["map"] == "test_3" and doc["trials"] == 4
+    assert doc["all_trials_ran_to_the_timeout"] and doc["timeout_rate"] == 1.0
+    assert doc["wall_s"] > 0 and doc["trial_steps_per_s"] > 0
