@@ -180,9 +180,18 @@ class _PauseRestore(ocp.args.CheckpointArgs):
 class Checkpointer:
     """Saves and restores a run's `Runner` under `directory`, keeping the last `keep` steps."""
 
-    def __init__(self, directory: str | Path, keep: int = 3, read_only: bool = False):
+    def __init__(
+        self,
+        directory: str | Path,
+        keep: int = 3,
+        read_only: bool = False,
+        process: int | None = None,
+    ):
         """`read_only=True` (readers such as eval.py) creates and removes nothing, so a run
-        that is still writing its checkpoints is left alone."""
+        that is still writing its checkpoints is left alone. `process`: in a multi-process run,
+        this process's index: the checkpointer then works in this process alone (orbax
+        synchronises no other process; `jaxnav.distributed.RunCheckpointer` gathers the
+        runner first)."""
         if not isinstance(keep, int) or keep < 1:
             raise ValueError(f"keep must be an int >= 1, got {keep!r}")
         self.directory = Path(directory).absolute()
@@ -198,7 +207,23 @@ class Checkpointer:
             read_only=read_only,
             enable_async_checkpointing=False,
         )
-        self._manager = ocp.CheckpointManager(self.directory, options=options)
+        handlers = None
+        if process is not None:  # this process alone, as its own primary host, for every item
+            alone = ocp.options.MultiprocessingOptions(
+                primary_host=process,
+                active_processes={process},
+                barrier_sync_key_prefix=f"jaxnav-process{process}",
+            )
+            options = dataclasses.replace(options, multiprocessing_options=alone)
+            handlers = dict(
+                state=ocp.StandardCheckpointHandler(multiprocessing_options=alone),
+                metadata=ocp.JsonCheckpointHandler(multiprocessing_options=alone),
+                manifest=ocp.JsonCheckpointHandler(multiprocessing_options=alone),
+                fault_pause=_PauseHandler(),
+            )
+        self._manager = ocp.CheckpointManager(
+            self.directory, options=options, item_handlers=handlers
+        )
 
     def _remove_unfinished_writes(self) -> None:
         """Delete the tmp folders of writes a crash interrupted (they are never steps)."""
@@ -339,8 +364,7 @@ class Checkpointer:
             x = np.asarray(state[name]) if name in state else None
             if x is None or x.shape != tmpl.shape or _digest(x) != info["sha256"]:
                 raise _Corrupt(where, f"field {name!r} is missing or fails its checksum")
-            sharding = getattr(tmpl, "sharding", None)
-            restored.append(jax.device_put(x, sharding) if sharding else jnp.asarray(x))
+            restored.append(_put(x, getattr(tmpl, "sharding", None)))
         if light:
             log.warning(
                 "%s is a light checkpoint: the replay buffer restarts empty, so the resumed run "
@@ -384,6 +408,16 @@ class Checkpointer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _put(x: np.ndarray, sharding: Any) -> jax.Array:
+    """The whole array `x` (the same on every process) on `sharding`; a sharding that spans
+    several processes gets each process's own shards."""
+    if sharding is None:
+        return jnp.asarray(x)
+    if sharding.is_fully_addressable:
+        return jax.device_put(x, sharding)
+    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
 
 class _Corrupt(Exception):

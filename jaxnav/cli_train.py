@@ -685,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:  # before anything touches a device; a multi-host run waits here for all its processes
         distributed.initialize(args.coordinator, args.num_processes, args.process_id)
-        distributed.check_run(cfg.num_envs, cfg.agent.batch_size, resume=bool(args.resume))
+        distributed.check_run(cfg.num_envs, cfg.agent.batch_size)
     except ValueError as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 2
@@ -708,6 +708,7 @@ def main(argv: list[str] | None = None) -> int:
     if not distributed.owns_folder(run_dir):
         # A lower-numbered process writes this shared folder; this one trains in lockstep with
         # it (same work, same results) and writes into a scratch folder removed at exit.
+        # Checkpoints are process 0's alone (`distributed.RunCheckpointer`).
         print(f"train.py: {run_dir} is written by a lower-numbered process")
         run_dir = distributed.scratch_dir()
     stop = StopSignal().install()
@@ -799,10 +800,11 @@ def train(
         return 2
     write_atomic(config_path, json.dumps(config_doc, indent=2))
     runner = trainer.init(jax.random.PRNGKey(cfg.seed))
+    ckpt_dir = run_dir / "checkpoints"
     ckpt = (
-        Checkpointer(run_dir / "checkpoints", keep=args.keep_checkpoints)
+        Checkpointer(ckpt_dir, keep=args.keep_checkpoints)
         if jax.process_count() == 1
-        else distributed.no_checkpoints()
+        else distributed.RunCheckpointer(ckpt_dir, args.keep_checkpoints)
     )
     columns = [
         "iteration",
@@ -833,7 +835,7 @@ def train(
             print("train.py: resuming from a light checkpoint (no replay buffer): not exact")
         print(
             f"train.py: resumed {run_dir} at iteration {int(runner.iteration)} (checkpoint "
-            f"{run_dir / 'checkpoints' / str(int(runner.iteration))})"
+            f"{ckpt_dir / str(int(runner.iteration))})"
         )
     elif args.resume:
         print(f"train.py: {run_dir} has no checkpoint: starting from the beginning")
@@ -906,7 +908,7 @@ def train(
     ckpt.close()
     if stop.requested:
         where = (
-            f"checkpoint: {run_dir / 'checkpoints' / str(saved)}"
+            f"checkpoint: {ckpt_dir / str(saved)}"
             if saved is not None
             else "no checkpoint was written"
         )

@@ -14,14 +14,15 @@ Multi-process: `initialize` starts `jax.distributed` (coordinator, process count
 train.py flags or JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID; CPU collectives
 use gloo), after which `jax.devices()` lists every process's devices and each process steps the
 robots of its own shards. `owns_folder` decides which process writes a possibly shared run folder;
-`to_local` gives every process its own copy of replicated outputs (the trained parameters).
+`to_local` gives every process its own copy of replicated outputs (the trained parameters);
+`RunCheckpointer` checkpoints a multi-process run (gathered, then written by process 0).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -105,11 +106,9 @@ def check_divisible(num_envs: int, batch_size: int, num_devices: int) -> None:
         )
 
 
-def check_run(num_envs: int, batch_size: int, resume: bool = False) -> None:
+def check_run(num_envs: int, batch_size: int) -> None:
     """ValueError unless a run fits the devices of all processes (call after `initialize`)."""
     check_divisible(num_envs, batch_size, jax.device_count())
-    if resume and jax.process_count() > 1:
-        raise ValueError("--resume needs a single process: multi-process runs write no checkpoints")
 
 
 def process_index() -> int:
@@ -205,29 +204,83 @@ def scratch_dir() -> Path:
     return path
 
 
-def no_checkpoints() -> NoCheckpoints:
-    """The checkpointer of a multi-process run, after a warning: none are written."""
-    print(
-        f"train.py: warning: multi-process run ({jax.process_count()} processes): no "
-        "checkpoints are written (the checkpointer is single-process), so the run cannot be "
-        "resumed; its end result (actor.npz, summary.json) is written as usual",
-        file=sys.stderr,
-    )
-    return NoCheckpoints()
+class RunCheckpointer:
+    """The checkpointer of a multi-process run, with `jaxnav.checkpoint.Checkpointer`'s interface.
 
+    Process 0 alone keeps the checkpoints, in its run folder (which is the shared one when the
+    processes share a folder). Every process calls `save` at the same iteration (the training
+    loop is in lockstep): the runner, whose robots and replay buffer are split over the
+    processes, is gathered and process 0 writes it as a one-process checkpoint. `restore`
+    (every process, on `--resume`) reads it on process 0, broadcasts it, and puts each
+    process's shards back. The gathered runner is held in every process's host memory while it
+    is saved or restored.
+    """
 
-class NoCheckpoints:
-    """Stands in for `jaxnav.checkpoint.Checkpointer` where checkpoints are off: saves nothing,
-    has nothing to restore."""
+    def __init__(self, directory: Path, keep: int):
+        from jaxnav.checkpoint import Checkpointer
+
+        self.directory = Path(directory)
+        self.primary = jax.process_index() == 0
+        self.inner = Checkpointer(directory, keep=keep, process=0) if self.primary else None
+        self.skipped: list[str] = []
+        latest = self.inner.latest_step() if self.primary else None
+        self._latest = _broadcast_json(latest)  # collective: every process constructs one
 
     def all_steps(self) -> list[int]:
-        return []
+        """Process 0's steps (other processes: [])."""
+        return self.inner.all_steps() if self.primary else []
 
-    def latest_step(self) -> None:
-        return None
+    def latest_step(self) -> int | None:
+        return self._latest
 
-    def save(self, *args: Any, **kwargs: Any) -> None:
-        pass
+    def save(self, step: int, runner: Any, metadata: dict, light: bool = False) -> None:
+        gathered = to_local(runner)  # collective: every process is here at this step
+        if self.primary:
+            self.inner.save(step, gathered, metadata, light)
+        self._latest = step
+
+    def restore(self, step: int | None = None, *, like: Any) -> tuple[Any, dict]:
+        from jaxnav.checkpoint import CheckpointError, _put
+
+        local_like = jax.tree_util.tree_map(lambda t: jax.ShapeDtypeStruct(t.shape, t.dtype), like)
+        leaves, treedef = jax.tree_util.tree_flatten(local_like)
+        arrays, metadata, error = [np.zeros(t.shape, t.dtype) for t in leaves], None, None
+        if self.primary:
+            try:
+                restored, metadata = self.inner.restore(step, like=local_like)
+                arrays = [np.asarray(x) for x in jax.tree_util.tree_leaves(restored)]
+            except CheckpointError as err:
+                error = str(err)
+            self.skipped = self.inner.skipped
+        error = _broadcast_json(error)
+        if error is not None:
+            raise CheckpointError(error if self.primary else f"process 0: {error}")
+        metadata = _broadcast_json(metadata)
+        arrays = [_broadcast_array(x) for x in arrays]
+        shardings = [getattr(t, "sharding", None) for t in jax.tree_util.tree_leaves(like)]
+        runner = [_put(x, sh) for x, sh in zip(arrays, shardings, strict=True)]
+        return jax.tree_util.tree_unflatten(treedef, runner), metadata
 
     def close(self) -> None:
-        pass
+        if self.inner is not None:
+            self.inner.close()
+
+
+def _broadcast_array(x: np.ndarray) -> np.ndarray:
+    """Process 0's array (every process passes one of the same shape and dtype), as raw bytes."""
+    from jax.experimental import multihost_utils
+
+    shape, dtype = np.shape(x), np.asarray(x).dtype
+    flat = np.ascontiguousarray(x).reshape(-1)  # (ascontiguousarray makes a scalar 1-D)
+    raw = multihost_utils.broadcast_one_to_all(flat.view(np.uint8))
+    return np.asarray(raw).view(dtype).reshape(shape)
+
+
+def _broadcast_json(value: Any) -> Any:
+    """Process 0's JSON-able value, on every process (every process must call it)."""
+    from jax.experimental import multihost_utils
+
+    data = np.frombuffer(json.dumps(value).encode(), np.uint8) if jax.process_index() == 0 else None
+    size = int(multihost_utils.broadcast_one_to_all(np.asarray(0 if data is None else data.size)))
+    raw = _broadcast_array(data if data is not None else np.zeros(size, np.uint8))
+    return json.loads(raw.tobytes().decode())

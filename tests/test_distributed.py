@@ -182,15 +182,15 @@ def test_train_py_uses_every_local_device(two_device_run: Path) -> None:
     assert len(config["devices"]) == 2 and config["train"]["num_envs"] == 8  # the global count
 
 
-def test_two_processes_match_the_one_process_two_device_run(
-    two_device_run: Path, tmp_path: Path
-) -> None:
+def two_processes(flags_of, tmp_path: Path, name: str) -> list[str]:
+    """Run train.py as processes 0 and 1 on localhost (one CPU device each, gloo collectives)
+    with `flags_of(i)` added; returns their logs after asserting both exited 0."""
     port = free_port()
     procs, logs = [], []
     for i in range(2):
         flags = ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
-        flags += ["--process-id", str(i), "--out", str(tmp_path / f"p{i}")]
-        log = (tmp_path / f"p{i}.log").open("w")
+        flags += ["--process-id", str(i), *flags_of(i)]
+        log = (tmp_path / f"{name}{i}.log").open("w")
         logs.append(log)
         procs.append(
             subprocess.Popen(
@@ -210,16 +210,34 @@ def test_two_processes_match_the_one_process_two_device_run(
                 p.kill()
         for log in logs:
             log.close()
-    texts = [(tmp_path / f"p{i}.log").read_text() for i in range(2)]
+    texts = [(tmp_path / f"{name}{i}.log").read_text() for i in range(2)]
     assert codes == [0, 0], "\n\n".join(t[-3000:] for t in texts)
-    assert "2 cpu devices in 2 processes" in texts[0] and "no checkpoints" in texts[0]
+    return texts
+
+
+def test_two_processes_resume_and_match_the_one_process_two_device_run(
+    two_device_run: Path, tmp_path: Path
+) -> None:
+    """Two processes with their own --out stop halfway (process 0 checkpoints iteration 25),
+    resume, and end with the parameters of the uninterrupted 1-process 2-device run."""
+    ckpt = ["--checkpoint-every", "25"]
+    half = lambda i: [*ckpt, "--total-steps", "200", "--out", str(tmp_path / f"p{i}")]  # noqa: E731
+    texts = two_processes(half, tmp_path, "half")
+    assert "2 cpu devices in 2 processes" in texts[0]
+    # Process 0 keeps the checkpoints; process 1 resumes from what process 0 broadcasts.
+    assert [p.name for p in (tmp_path / "p0" / "checkpoints").iterdir()] == ["25"]
+    assert not (tmp_path / "p1" / "checkpoints").exists()
+    rest = lambda i: [*ckpt, "--resume", str(tmp_path / f"p{i}")]  # noqa: E731
+    texts = two_processes(rest, tmp_path, "resume")
+    for i, text in enumerate(texts):
+        assert f"resumed {tmp_path / f'p{i}'} at iteration 25" in text, text[-3000:]
 
     summaries = [json.loads((tmp_path / f"p{i}" / "summary.json").read_text()) for i in range(2)]
     for s in summaries:  # each process wrote its own folder
         assert s["devices"] == 2 and s["processes"] == 2 and s["iterations"] == 50
     assert summaries[0]["param_checksum"] == summaries[1]["param_checksum"]
     assert max_diff(actor(tmp_path / "p0"), actor(tmp_path / "p1")) == 0
-    assert not (tmp_path / "p0" / "checkpoints").exists()
+    assert sorted(p.name for p in (tmp_path / "p0" / "checkpoints").iterdir()) == ["25", "50"]
 
     # The same global run as the single process on two devices: same episodes chunk by chunk,
     # parameters equal up to float tolerance (observed: bit-identical).
@@ -294,6 +312,13 @@ def test_shared_run_folder_is_written_by_process_zero_only(tmp_path: Path) -> No
     assert summary["processes"] == 2
     assert not list(out.glob(".jaxnav-process-*"))  # the ownership markers are cleaned up
     assert len((out / "metrics.csv").read_text().split()) == 1 + 2  # written once, not twice
+    # Resume: process 0 writes the shared folder's checkpoints, process 1 reads them.
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["50"]
+    more = lambda i: ["--resume", str(out), "--total-steps", "600"]  # noqa: E731
+    texts = two_processes(more, tmp_path, "shared-resume")
+    assert all(f"resumed {out} at iteration 50" in t or "at iteration 50" in t for t in texts)
+    assert json.loads((out / "summary.json").read_text())["iterations"] == 75
+    assert len((out / "metrics.csv").read_text().split()) == 1 + 3
 
 
 @pytest.mark.slow
