@@ -241,7 +241,7 @@ def test_train_config_round_trips_through_config_json() -> None:
         ("both", "exactly one of --run RUN_DIR or --actor"),
         ("missing_run", "run folder"),
         ("no_checkpoint", "no checkpoint in"),
-        ("missing_map", "map file 'nowhere/missing.yaml' does not exist"),
+        ("missing_map", "nowhere/missing.yaml: field 'file': expected an existing map YAML"),
         ("trials", "--trials must be >= 1"),
         ("fidelity", "--fidelity 'sim2real': expected one of ('default', 'realistic')"),
         ("missing_actor", "no such file"),
