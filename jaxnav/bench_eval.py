@@ -19,7 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
+from jaxnav.mapgen import MAPS_DIR  # the bundled maps/ folder
+
 STAND_STILL_BIAS = -10.0
 """Pre-squash mean of v: tanh(-10) = -1 to float precision, so v = 0.5 v_max (1 + tanh) ~ 0."""
 

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 
-MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
-TRAIN_MAPS = ("train_small", "train_medium", "train_large")
+from jaxnav.experiments import TRAIN_MAPS  # the sweep's training maps
+from jaxnav.mapgen import MAPS_DIR
+
 EVAL_MAP = "test_1"
 SIZES = (1024, 4096, 16384, 65536)
 TINY_SIZES = (16, 64)

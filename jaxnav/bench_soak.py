@@ -32,9 +32,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.config import FIDELITIES, EnvConfig, fidelity_config
+from jaxnav.mapgen import MAPS_DIR  # the bundled maps/ folder
 from jaxnav.sim.kinematics import collides
 
-MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
 VIOLATIONS = ("nonfinite", "obs_out_of_range", "outside_map", "overlapping")
 """The invariants counted per robot-step (see the module docstring)."""
 DEFAULT_ROBOT_STEPS = 10_000_000
