@@ -196,6 +196,8 @@ class Checkpointer:
             raise ValueError(f"keep must be an int >= 1, got {keep!r}")
         self.directory = Path(directory).absolute()
         self.keep = keep
+        self.read_only = read_only
+        self._partial: ocp.CheckpointManager | None = None
         self.skipped: list[str] = []
         """`path: reason` of each step the last `restore` passed over as unusable."""
         if not read_only:
@@ -224,6 +226,15 @@ class Checkpointer:
         self._manager = ocp.CheckpointManager(
             self.directory, options=options, item_handlers=handlers
         )
+
+    def _partial_reader(self) -> ocp.CheckpointManager:
+        """The read-only manager used by `restore(prefix=...)` (made on first use)."""
+        if self._partial is None:
+            options = ocp.CheckpointManagerOptions(
+                create=False, cleanup_tmp_directories=False, read_only=True
+            )
+            self._partial = ocp.CheckpointManager(self.directory, options=options)
+        return self._partial
 
     def _remove_unfinished_writes(self) -> None:
         """Delete the tmp folders of writes a crash interrupted (they are never steps)."""
@@ -291,13 +302,22 @@ class Checkpointer:
             raise CheckpointError(f"{self.path(step)}: orbax declined to save step {step}")
         self._manager.wait_until_finished()
 
-    def restore(self, step: int | None = None, *, like: T) -> tuple[T, dict]:
+    def restore(
+        self, step: int | None = None, *, like: T, prefix: str | None = None
+    ) -> tuple[T, dict]:
         """(runner, metadata) of `step` (default: newest good one) onto the structure of `like`.
 
         `like` is a runner (or `jax.eval_shape` of `trainer.init`) of the same config; leaves
         come back on each template leaf's sharding. With `step=None`, an unreadable or corrupt
         newest step is skipped with a warning in favour of the one before.
+
+        `prefix` (read-only checkpointers only) restores one part of the runner: `like` is then
+        that part's template, e.g. `runner.agent.actor_params` with `prefix=
+        "agent.actor_params"`, and only its arrays are read and verified (an evaluation needs
+        the actor, not the replay buffer).
         """
+        if prefix is not None and not self.read_only:
+            raise ValueError("restore(prefix=...) is for read-only checkpointers")
         steps = self.all_steps()
         if not steps:
             raise CheckpointError(f"{self.directory}: no checkpoints")
@@ -308,7 +328,7 @@ class Checkpointer:
         self.skipped = []
         for s in candidates:
             try:
-                return self._restore_step(s, like)
+                return self._restore_step(s, like, prefix)
             except _Corrupt as e:
                 where, reason = e.args
                 problems.append(f"{where}: {reason}")
@@ -319,8 +339,9 @@ class Checkpointer:
                     )
         raise CheckpointError("no usable checkpoint: " + "; ".join(problems))
 
-    def _restore_step(self, step: int, like: T) -> tuple[T, dict]:
-        """Restore one step; raises _Corrupt when its files are unreadable or fail to verify."""
+    def _restore_step(self, step: int, like: T, prefix: str | None = None) -> tuple[T, dict]:
+        """Restore one step (the fields under `prefix`, or all); raises _Corrupt when its files
+        are unreadable or fail to verify."""
         where = self.path(step)
         try:
             manifest = self._manager.restore(
@@ -342,13 +363,25 @@ class Checkpointer:
                 f"({FORMAT}); resume it with the jaxnav version that wrote it"
             )
         names, leaves, treedef = _fields(like)
+        if prefix is None:
+            state_args = ocp.args.StandardRestore()
+        else:
+            names = [f"{prefix}.{n}" for n in names]
+            fields = {n: f for n, f in fields.items() if n.startswith(prefix + ".")}
+            wanted = {  # orbax reads just these arrays
+                n: jax.ShapeDtypeStruct(tuple(fields[n]["shape"]), np.dtype(fields[n]["dtype"]))
+                for n in names
+                if n in fields and fields[n]["stored"]
+            }
+            state_args = ocp.args.PyTreeRestore(item=wanted, partial_restore=True)
         self._check_fits(where, fields, names, leaves)
         try:
-            out = self._manager.restore(
+            # A manager keeps the handler type of the first restore of each item, so partial
+            # (PyTree) restores go through a second, read-only manager of the same folder.
+            manager = self._manager if prefix is None else self._partial_reader()
+            out = manager.restore(
                 step,
-                args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(), metadata=ocp.args.JsonRestore()
-                ),
+                args=ocp.args.Composite(state=state_args, metadata=ocp.args.JsonRestore()),
             )
             state, metadata = out["state"], out["metadata"]
         except Exception as e:
@@ -365,7 +398,7 @@ class Checkpointer:
             if x is None or x.shape != tmpl.shape or _digest(x) != info["sha256"]:
                 raise _Corrupt(where, f"field {name!r} is missing or fails its checksum")
             restored.append(_put(x, getattr(tmpl, "sharding", None)))
-        if light:
+        if light and prefix is None:
             log.warning(
                 "%s is a light checkpoint: the replay buffer restarts empty, so the resumed run "
                 "will not match an uninterrupted one",
@@ -400,8 +433,10 @@ class Checkpointer:
             )
 
     def close(self) -> None:
-        """Finish pending work and release the manager."""
+        """Finish pending work and release the managers."""
         self._manager.close()
+        if self._partial is not None:
+            self._partial.close()
 
     def __enter__(self) -> Checkpointer:
         return self

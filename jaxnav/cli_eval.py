@@ -251,16 +251,15 @@ def _plan_run(args: Args) -> Plan:
         from jaxnav.training import make_train
 
         trainer = make_train(train_cfg, maps=train_maps)
-        like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
-        try:
+        like = jax.eval_shape(trainer.init, jax.random.PRNGKey(0)).agent.actor_params
+        try:  # the actor's arrays alone: not the replay buffer or the optimiser state
             with _quiet_absl(), Checkpointer(ckpt_dir, read_only=True) as ckpt:
-                runner, meta = ckpt.restore(args.checkpoint, like=like)
+                actor, meta = ckpt.restore(args.checkpoint, like=like, prefix="agent.actor_params")
                 skipped = list(ckpt.skipped)
         except CheckpointError as err:
             raise UsageError(f"--run: {err}") from err
         # Without --checkpoint, unusable newest steps are skipped (named in `skipped`).
         step = args.checkpoint if args.checkpoint is not None else steps[-1 - len(skipped)]
-        actor = runner.agent.actor_params
         result.source.update(
             checkpoint=int(step),
             skipped_checkpoints=skipped,

@@ -252,3 +252,45 @@ def test_light_checkpoint_restores_an_empty_buffer(trained, tmp_path: Path, capl
     assert_same(restored.replace(replay=runner.replay), runner)
     stored = sum(p.stat().st_size for p in (tmp_path / "10").rglob("*") if p.is_file())
     assert stored < runner.replay.obs.nbytes  # the buffer really was left out
+
+
+def _forge_field_digest(step_dir: Path, field: str) -> None:
+    """Record a wrong SHA-256 for one field, with the manifest's own digest kept valid."""
+    from jaxnav.checkpoint import _json_digest
+
+    manifest_file = step_dir / "manifest" / "metadata"
+    manifest = json.loads(manifest_file.read_text())
+    manifest["fields"][field]["sha256"] = "0" * 64
+    del manifest["manifest_sha256"]
+    manifest["manifest_sha256"] = _json_digest(manifest)
+    manifest_file.write_text(json.dumps(manifest))
+
+
+def test_prefix_restore_reads_and_verifies_only_that_part(trained, tmp_path: Path) -> None:
+    """eval.py's actor-only restore: the actor comes back exact, a bad replay buffer does not
+    matter to it (so it is not read), a bad actor field falls back to the step before."""
+    _, runner = trained
+    actor = runner.agent.actor_params
+    like = jax.eval_shape(lambda: actor)
+    with Checkpointer(tmp_path) as ck:
+        ck.save(1, runner, meta(1))
+        ck.save(2, runner, meta(2))
+        with pytest.raises(ValueError, match="read-only"):
+            ck.restore(like=like, prefix="agent.actor_params")
+    _forge_field_digest(tmp_path / "2", "replay.reward")
+    with Checkpointer(tmp_path, read_only=True) as ck:
+        got, metadata = ck.restore(like=like, prefix="agent.actor_params")
+        assert metadata == meta(2) and ck.skipped == []
+        assert_same(got, actor)
+        _, metadata = ck.restore(like=runner)  # the whole runner does check the buffer
+        assert metadata == meta(1) and len(ck.skipped) == 1
+    actor_field = next(
+        n
+        for n in json.loads((tmp_path / "2" / "manifest" / "metadata").read_text())["fields"]
+        if n.startswith("agent.actor_params.")
+    )
+    _forge_field_digest(tmp_path / "2", actor_field)
+    with Checkpointer(tmp_path, read_only=True) as ck:
+        got, metadata = ck.restore(like=like, prefix="agent.actor_params")
+        assert metadata == meta(1) and len(ck.skipped) == 1 and actor_field in ck.skipped[0]
+        assert_same(got, actor)
