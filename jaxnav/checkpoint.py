@@ -19,7 +19,8 @@ manifest and metadata against their own SHA-256 (format 2) and each restored lea
 SHA-256, so truncated or bit-flipped arrays, manifest or metadata are caught (damage elsewhere
 either fails to read or changes nothing restored); a step that fails to read or verify is named in
 a warning (and in `skipped`) and the previous step is tried. A step written by a newer manifest
-format raises CheckpointError.
+format raises CheckpointError. `restore(prefix=...)` (readers) reads and verifies one part of the
+runner only, such as the actor for an evaluation.
 
 Fault injection (for crash tests): the environment variable `JAXNAV_FAULT` holds comma-separated
 `point:step` entries; at a named point of the run with that step, `fault_point` prints a line to
