@@ -399,7 +399,7 @@ class Checkpointer:
             if x is None or x.shape != tmpl.shape or _digest(x) != info["sha256"]:
                 raise _Corrupt(where, f"field {name!r} is missing or fails its checksum")
             restored.append(_put(x, getattr(tmpl, "sharding", None)))
-        if light and prefix is None:
+        if light and (prefix is None or _is_buffer(prefix)):
             log.warning(
                 "%s is a light checkpoint: the replay buffer restarts empty, so the resumed run "
                 "will not match an uninterrupted one",
