@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from jaxnav.agents import AgentConfig
-from jaxnav.checkpoint import FORMAT, Checkpointer, CheckpointError
+from jaxnav.checkpoint import FORMAT, Checkpointer, CheckpointError, _json_digest
 from jaxnav.config import EnvConfig
 from jaxnav.export import param_checksum
 from jaxnav.mapgen import room_with_boxes
@@ -64,6 +64,16 @@ def assert_same(a, b) -> None:
 
 def meta(step: int) -> dict:
     return {"iteration": step, "env_steps": step * CFG.num_envs, "version": "test"}
+
+
+def _rewrite_manifest(step_dir: Path, edit) -> None:
+    """Apply `edit(manifest)` to a step's manifest and re-sign it, so only the edit is wrong."""
+    manifest_file = step_dir / "manifest" / "metadata"
+    manifest = json.loads(manifest_file.read_text())
+    edit(manifest)
+    del manifest["manifest_sha256"]
+    manifest["manifest_sha256"] = _json_digest(manifest)
+    manifest_file.write_text(json.dumps(manifest))
 
 
 def test_save_restore_round_trip(trained, tmp_path: Path) -> None:
@@ -206,17 +216,10 @@ def test_fault_hook_pauses_inside_the_write(trained, tmp_path: Path, monkeypatch
 
 
 def test_a_newer_manifest_format_is_refused(trained, tmp_path: Path) -> None:
-    from jaxnav.checkpoint import _json_digest
-
     _, runner = trained
     with Checkpointer(tmp_path) as ck:
         ck.save(1, runner, meta(1))
-    manifest_file = tmp_path / "1" / "manifest" / "metadata"
-    manifest = json.loads(manifest_file.read_text())
-    manifest["format"] = FORMAT + 1
-    del manifest["manifest_sha256"]
-    manifest["manifest_sha256"] = _json_digest(manifest)
-    manifest_file.write_text(json.dumps(manifest))
+    _rewrite_manifest(tmp_path / "1", lambda manifest: manifest.update(format=FORMAT + 1))
     with Checkpointer(tmp_path) as ck, pytest.raises(CheckpointError, match="newer"):
         ck.restore(like=runner)
 
@@ -256,14 +259,7 @@ def test_light_checkpoint_restores_an_empty_buffer(trained, tmp_path: Path, capl
 
 def _forge_field_digest(step_dir: Path, field: str) -> None:
     """Record a wrong SHA-256 for one field, with the manifest's own digest kept valid."""
-    from jaxnav.checkpoint import _json_digest
-
-    manifest_file = step_dir / "manifest" / "metadata"
-    manifest = json.loads(manifest_file.read_text())
-    manifest["fields"][field]["sha256"] = "0" * 64
-    del manifest["manifest_sha256"]
-    manifest["manifest_sha256"] = _json_digest(manifest)
-    manifest_file.write_text(json.dumps(manifest))
+    _rewrite_manifest(step_dir, lambda manifest: manifest["fields"][field].update(sha256="0" * 64))
 
 
 def test_prefix_restore_reads_and_verifies_only_that_part(trained, tmp_path: Path) -> None:
