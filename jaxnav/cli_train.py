@@ -156,7 +156,8 @@ class Args:
     """Trials per map in each periodic evaluation (1500-step timeout, deterministic policy)."""
     eval_trials: int | None = None
     """Evaluation trials per training map at the end (deterministic policy, 1500-step timeout;
-    200, smoke preset 30)."""
+    200, smoke preset 30); 0 skips that evaluation (summary.json's "eval" is then {}; evaluate
+    later with eval.py --run)."""
     coordinator: str | None = None
     """Multi-host: HOST:PORT of process 0's coordinator, the same for every process (default
     $JAX_COORDINATOR_ADDRESS). Without it and --num-processes: one process, all local devices."""
@@ -223,9 +224,13 @@ def build_config(args: Args):
         raise UsageError("--eval-every must be >= 0 and --periodic-eval-trials >= 1")
     if not settings["total_steps"] and not settings["total_episodes"]:
         raise UsageError("set --total-steps or --total-episodes (one of them must be > 0)")
-    for name in ("log_every", "checkpoint_every", "keep_checkpoints", "eval_trials"):
+    for name in ("log_every", "checkpoint_every", "keep_checkpoints"):
         if getattr(args, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.eval_trials < 0:
+        raise UsageError(
+            f"--eval-trials must be >= 0 (0 = no final evaluation), got {args.eval_trials}"
+        )
     try:
         env = fidelity_config(
             args.fidelity, EnvConfig(reward=args.reward, map_schedule=args.map_schedule)
@@ -944,9 +949,13 @@ def finish(cfg, args, run_dir, trainer, runner, maps: list) -> int:
     actor = to_local(runner.agent.actor_params)  # replicated over devices (and processes)
     export_actor(actor, cfg.agent, cfg.env, run_dir / "actor.npz")
     plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png")
-    policy = jax.jit(lambda obs: trainer.agent.policy(actor, obs))
-    eval_cfg = dataclasses.replace(cfg.env, max_steps=EVAL_ENV.max_steps)
-    records = evaluate_policy(policy, maps, eval_cfg, trials=args.eval_trials, seed=0)
+    records = {}
+    if args.eval_trials:
+        policy = jax.jit(lambda obs: trainer.agent.policy(actor, obs))
+        eval_cfg = dataclasses.replace(cfg.env, max_steps=EVAL_ENV.max_steps)
+        records = evaluate_policy(policy, maps, eval_cfg, trials=args.eval_trials, seed=0)
+    else:
+        print("final evaluation skipped (--eval-trials 0); run eval.py --run on the run folder")
     summary = {
         "eval": records,
         "devices": jax.device_count(),

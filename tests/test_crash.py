@@ -27,7 +27,7 @@ from test_train_cli import ROOT, rows
 # learning from iteration 8 on (so the parameters really depend on an exact resume).
 INTERVAL = 20
 FLAGS = ["--preset", "smoke", "--warmup-steps", "64", "--log-every", "10"]
-FLAGS += ["--checkpoint-every", str(INTERVAL), "--total-steps", "480", "--eval-trials", "1"]
+FLAGS += ["--checkpoint-every", str(INTERVAL), "--total-steps", "480", "--eval-trials", "0"]
 ITERATIONS = [str(i) for i in range(10, 61, 10)]
 
 

@@ -25,7 +25,7 @@ FORCE = "--xla_force_host_platform_device_count"
 # A short smoke run with updates: 8 robots, 50 iterations, warm-up 160 transitions (20
 # iterations), then 30 updates of batch 64; two chunks of 25 iterations.
 RUN = ["--preset", "smoke", "--total-steps", "400", "--warmup-steps", "160"]
-RUN += ["--log-every", "25", "--eval-trials", "2"]
+RUN += ["--log-every", "25", "--eval-trials", "0"]  # parameters are the point, not the evaluation
 TOL = 1e-5
 """Parameter tolerance between device counts (the reduction order of the gradient sums)."""
 
@@ -171,12 +171,14 @@ def two_device_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dist") / "two_devices"
     proc = python(["train.py", *RUN, "--out", str(out)], devices=2)
     assert "2 cpu devices in 1 process" in proc.stdout
+    assert "final evaluation skipped (--eval-trials 0)" in proc.stdout
     return out
 
 
 def test_train_py_uses_every_local_device(two_device_run: Path) -> None:
     summary = json.loads((two_device_run / "summary.json").read_text())
     assert summary["devices"] == 2 and summary["processes"] == 1
+    assert summary["eval"] == {}  # --eval-trials 0
     assert summary["iterations"] == 50 and summary["env_steps"] == 400
     config = json.loads((two_device_run / "config.json").read_text())
     assert len(config["devices"]) == 2 and config["train"]["num_envs"] == 8  # the global count

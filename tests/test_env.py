@@ -201,7 +201,8 @@ def test_rollout_stays_finite_and_inside_the_map(env_params, room) -> None:
 
 def test_jit_and_no_jit_agree_on_one_step(env_params) -> None:
     env, params = env_params
-    obs, state = env.reset(jax.random.PRNGKey(11), params)
+    # (A jitted reset: its eager run would compile each of its operations, about 16 s here.)
+    obs, state = jax.jit(env.reset)(jax.random.PRNGKey(11), params)
     act = jnp.array([0.4, 0.2])
     fast = jax.jit(env.step)(jax.random.PRNGKey(12), state, act, params)
     with jax.disable_jit():

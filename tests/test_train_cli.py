@@ -15,7 +15,8 @@ from jaxnav.policy_numpy import NumpyPolicy
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ["--preset", "smoke", "--log-every", "50", "--checkpoint-every", "50"]
-SMOKE += ["--eval-trials", "15"]
+FINAL_EVAL = ["--eval-trials", "15"]
+NO_FINAL_EVAL = ["--eval-trials", "0"]  # for tests about training, not the final evaluation
 PERIODIC = ["--eval-maps", "maps/train_small.yaml", "--eval-every", "100"]
 PERIODIC += ["--periodic-eval-trials", "5"]
 
@@ -43,7 +44,7 @@ def rows(path: Path) -> list[list[str]]:
 
 def test_smoke_run_writes_the_run_folder_and_resume_and_rerun_are_exact(tmp_path: Path) -> None:
     whole, part = tmp_path / "whole", tmp_path / "part"
-    train(*SMOKE, *PERIODIC, "--total-steps", "1600", "--out", str(whole))
+    train(*SMOKE, *FINAL_EVAL, *PERIODIC, "--total-steps", "1600", "--out", str(whole))
     for name in (
         "config.json",
         "metrics.csv",
@@ -69,25 +70,18 @@ def test_smoke_run_writes_the_run_folder_and_resume_and_rerun_are_exact(tmp_path
     assert policy([0.5] * 61).shape == (2,)
 
     # Half the budget, then resume with the full budget: same parameters, same metrics rows.
-    train(*SMOKE, *PERIODIC, "--total-steps", "800", "--out", str(part))
+    train(*SMOKE, *FINAL_EVAL, *PERIODIC, "--total-steps", "800", "--out", str(part))
     assert len(rows(part / "metrics.csv")) == 1 + 2
-    train(*SMOKE, *PERIODIC, "--total-steps", "1600", "--resume", str(part))
+    train(*SMOKE, *FINAL_EVAL, *PERIODIC, "--total-steps", "1600", "--resume", str(part))
     resumed = json.loads((part / "summary.json").read_text())
     assert resumed["param_checksum"] == summary["param_checksum"]
     assert rows(part / "metrics.csv") == rows(whole / "metrics.csv")
     assert len(rows(whole / "metrics.csv")) == 1 + 4
     assert rows(part / "eval.csv") == rows(whole / "eval.csv")
     assert [r[0] for r in rows(whole / "eval.csv")[1:]] == ["100", "200"]
-    # Reproducibility (CPU): the resumed run and a second uninterrupted run with the same seed
-    # write byte-identical metrics.csv and the same parameters.
-    again = tmp_path / "again"
-    train(*SMOKE, *PERIODIC, "--total-steps", "1600", "--out", str(again))
-    for other in (part, again):
-        assert (other / "metrics.csv").read_bytes() == (whole / "metrics.csv").read_bytes()
-    assert (
-        json.loads((again / "summary.json").read_text())["param_checksum"]
-        == (summary["param_checksum"])
-    )
+    # Reproducibility (CPU): the same seed, run in two processes (one of them stopped halfway and
+    # resumed), writes a byte-identical metrics.csv and ends with the same parameters (above).
+    assert (part / "metrics.csv").read_bytes() == (whole / "metrics.csv").read_bytes()
 
 
 @pytest.mark.parametrize(
@@ -122,7 +116,7 @@ def test_a_broken_map_file_is_named_and_leaves_no_run_folder(tmp_path: Path) -> 
 
 def test_resume_refuses_a_different_config(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    train(*SMOKE, "--total-steps", "400", "--out", str(run))
+    train(*SMOKE, *NO_FINAL_EVAL, "--total-steps", "400", "--out", str(run))
     proc = train(*SMOKE, "--total-steps", "400", "--seed", "3", "--resume", str(run), check=False)
     assert proc.returncode == 2 and "seed" in proc.stderr
 
