@@ -27,10 +27,11 @@ def ours_nofront(inputs, c):
     )
 
 
+OURS = R.get_reward("ours")  # its terminal rewards, without the front-beam indices
 R.register_reward(
     "ours_nofront",
     ours_nofront,
-    timeout_is_terminal=True,
-    constants={"r_arrive": 100.0, "r_collision": -200.0, "r_timeout": -200.0},
+    timeout_is_terminal=OURS.timeout_is_terminal,
+    constants={k: OURS.constants[k] for k in ("r_arrive", "r_collision", "r_timeout")},
 )
 sys.exit(T.main(["--reward", "ours_nofront", "--out", sys.argv[1], "--eval-trials", "0"]))
