@@ -5,10 +5,15 @@ SAC actor (3x512) whose head is set to stand still (v = 0, omega = 0), so that n
 early: all 500 trials run the full 1500 steps, the most work the protocol can do on a map. The
 hidden layers keep their random weights, so every step costs the full network. The time is
 measured around the whole command, in this process: map loading, compiles, the rollout, the
-JSON and the table. One JSON document, the last line on stdout.
+JSON and the table. It is timed once per `--trial-chunks` value (eval.py `--trial-chunk`: the
+automatic chunks, then all trials at once), one after the other, so the cost of stepping the
+trials in chunks shows beside the single call. `--actor` times a trained actor instead (its
+trials end when they end: where chunks pay off). One JSON document, the last line on stdout.
 
     python -m jaxnav.bench eval                     # the paper-size case (issue: <= 2 minutes)
     python -m jaxnav.bench eval --trials 4 --max-steps 20 --hidden 16 16    # tests
+    python -m jaxnav.bench eval --actor runs/sac-ours-seed0/actor.npz --trials 200 \
+        --map maps/train_small.yaml --map maps/train_medium.yaml --map maps/train_large.yaml
 """
 
 from __future__ import annotations
@@ -32,12 +37,30 @@ def add_parser(sub) -> None:
         help="wall-clock of eval.py's protocol, worst case (every trial runs to the timeout)",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("--map", default=str(MAPS_DIR / "test_3.yaml"), help="map YAML (test_3)")
+    p.add_argument(
+        "--map",
+        action="append",
+        default=None,
+        help="map YAML; repeat for several (default: test_3)",
+    )
     p.add_argument("--trials", type=int, default=500, help="trials (%(default)s)")
     p.add_argument("--max-steps", type=int, default=1500, help="timeout in steps (%(default)s)")
     p.add_argument(
-        "--hidden", type=int, nargs="+", default=[512, 512, 512], metavar="W",
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=[512, 512, 512],
+        metavar="W",
         help="actor hidden widths (default: the paper's 512 512 512)",
+    )
+    p.add_argument(
+        "--actor",
+        default=None,
+        help="exported actor.npz to time instead of the standing-still one",
+    )
+    p.add_argument(
+        "--trial-chunks", type=int, nargs="+", default=[-1, 0], metavar="C",
+        help="eval.py --trial-chunk values timed in turn (default: -1 0: automatic, all at once)",
     )  # fmt: skip
 
 
@@ -66,29 +89,51 @@ def run(args: argparse.Namespace) -> dict:
 
     if args.trials < 1 or args.max_steps < 1 or min(args.hidden) < 1:
         raise SystemExit("bench eval: --trials, --max-steps and --hidden must be >= 1")
+    maps = args.map or [str(MAPS_DIR / "test_3.yaml")]
+    runs = []
     with tempfile.TemporaryDirectory(prefix="jaxnav-bench-eval-") as tmp:
         folder = Path(tmp)
-        actor = standing_actor(args.hidden, folder)
+        actor = args.actor or standing_actor(args.hidden, folder)
         out = folder / "eval.json"
-        argv = ["--actor", str(actor), "--map", args.map, "--trials", str(args.trials)]
+        argv = ["--actor", str(actor), "--trials", str(args.trials)]
+        argv += [a for m in maps for a in ("--map", m)]
         argv += ["--max-steps", str(args.max_steps), "--out", str(out)]
-        log(f"eval: eval.py {' '.join(argv)}")
-        t0 = time.perf_counter()
-        status = eval_main(argv)
-        wall_s = time.perf_counter() - t0
-        if status != 0:
-            raise SystemExit(f"bench eval: eval.py exited with {status}")
-        (record,) = json.loads(out.read_text())["maps"].values()
+        for chunk in args.trial_chunks:
+            command = [*argv, "--trial-chunk", str(chunk)]
+            log(f"eval: eval.py {' '.join(command)}")
+            t0 = time.perf_counter()
+            status = eval_main(command)
+            wall_s = time.perf_counter() - t0
+            if status != 0:
+                raise SystemExit(f"bench eval: eval.py exited with {status}")
+            doc = json.loads(out.read_text())
+            records = doc["maps"].values()
+            runs.append(
+                {
+                    "trial_chunk": chunk,
+                    "trials_per_call": doc["provenance"]["trials_per_call"],
+                    "wall_s": wall_s,
+                    "successes": sum(r["successes"] for r in records),
+                    "timeout_rate": sum(r["timeouts"] for r in records) / (len(maps) * args.trials),
+                }
+            )
+    first = runs[0]
+    walls = {r["trial_chunk"]: r["wall_s"] for r in runs}
     return {
         "bench": "eval",
-        "map": Path(args.map).stem,
+        "map": "+".join(Path(m).stem for m in maps),
+        "actor": "standing still" if args.actor is None else str(args.actor),
         "trials": args.trials,
         "max_steps": args.max_steps,
-        "hidden": list(args.hidden),
-        "wall_s": wall_s,
-        "timeout_rate": record["timeout_rate"],
-        "all_trials_ran_to_the_timeout": record["timeout_rate"] == 1.0,
-        "trial_steps_per_s": args.trials * args.max_steps / wall_s,
+        "hidden": list(args.hidden) if args.actor is None else None,
+        "wall_s": first["wall_s"],
+        "timeout_rate": first["timeout_rate"],
+        "all_trials_ran_to_the_timeout": first["timeout_rate"] == 1.0,
+        "trial_steps_per_s": len(maps) * args.trials * args.max_steps / first["wall_s"],
+        "runs": runs,
+        "speedup_auto_chunks_vs_all_at_once": (
+            walls[0] / walls[-1] if 0 in walls and -1 in walls else None
+        ),
         "machine": machine_info(),
         "commit": git_commit(),
         "source_sha256": source_digest(),

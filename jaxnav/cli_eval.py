@@ -73,6 +73,10 @@ class Args:
     OUT_STEM_<map>.gif (trial 0 animated) beside the output JSON."""
     render_trials: int = 15
     """Trials drawn in each --render picture."""
+    trial_chunk: int = -1
+    """Trials stepped together per rollout call, grouped by pair, so that finished chunks stop
+    costing: -1 = automatic (32 on a CPU, all at once on an accelerator), 0 = all at once.
+    Outcomes can differ in rare trials between chunk sizes (rounding; see BENCHMARKS.md)."""
 
 
 @dataclass
@@ -164,6 +168,10 @@ def _check_flags(args: Args) -> None:
         raise UsageError(f"--seed must be in [0, 2**32), got {args.seed}")
     if args.render_trials < 1:
         raise UsageError(f"--render-trials must be >= 1, got {args.render_trials}")
+    if args.trial_chunk < -1:
+        raise UsageError(
+            f"--trial-chunk must be -1 (automatic), 0 (all at once) or > 0, got {args.trial_chunk}"
+        )
     if args.pairs and len(args.pairs) != len(args.map):
         raise UsageError(
             f"--pairs given {len(args.pairs)} times for {len(args.map)} --map flags; give one "
@@ -410,7 +418,7 @@ def eval_provenance(p: Plan, wall_s: float, pair_files: list) -> dict:
     """Where the numbers come from: code, devices, settings and the policy's source."""
     import jax
 
-    from jaxnav.evaluation import DEFAULT_PAIR_COUNT, DEFAULT_PAIRS_SEED
+    from jaxnav.evaluation import DEFAULT_PAIR_COUNT, DEFAULT_PAIRS_SEED, trial_chunk_size
 
     base = provenance(p.args.seed)
     base.update(
@@ -420,6 +428,7 @@ def eval_provenance(p: Plan, wall_s: float, pair_files: list) -> dict:
         date=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         trials=p.args.trials,
         max_steps=p.args.max_steps,
+        trials_per_call=trial_chunk_size(p.args.trial_chunk, p.args.trials),
         fidelity=p.args.fidelity,
         source=p.source,
         checkpoint=p.source.get("checkpoint"),
@@ -519,7 +528,14 @@ def evaluate(p: Plan) -> dict:
     record = min(p.args.render_trials, p.args.trials) if p.args.render else 0
     try:
         evaluator = Evaluator(
-            policy, p.maps, p.env_cfg, p.args.trials, p.args.seed, p.pairs, record_paths=record
+            policy,
+            p.maps,
+            p.env_cfg,
+            p.args.trials,
+            p.args.seed,
+            p.pairs,
+            record_paths=record,
+            trial_chunk=p.args.trial_chunk,
         )
     except ValueError as err:  # pairs that do not fit the map or the robot
         raise UsageError(str(err)) from err

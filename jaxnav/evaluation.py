@@ -5,12 +5,17 @@ Per map, trial ``t`` (0-based) uses pair ``t mod P`` and its own key
 ``k_head, k_reset, k_run = jax.random.split(k_t, 3)``: the start heading is
 ``uniform(k_head, [-pi, pi))``, ``k_reset`` is the key of `env.reset_to` (first scan's noise) and
 step ``i`` (0-based) of the trial uses ``jax.random.fold_in(k_run, i)``. A trial's result depends on
-nothing else (not on the number of trials run with it), given a per-row policy.
+nothing else, given a per-row policy, but for rounding: XLA compiles each batch size on its own,
+and on a CPU the last bits of a row can differ between batch sizes, which a long trial may turn
+into another outcome (rarely; measured in BENCHMARKS.md, `eval`). Results are reproducible for
+the same trial count, chunk size and machine.
 
-All trials of a map run vectorised in one jitted rollout: the env steps every trial in lockstep
-inside a `lax.while_loop` that ends when every trial has finished its first episode, or after
-`cfg.max_steps` steps. Each trial counts its first episode only: its outcome, step count, path
-length and stuck test are frozen at its first done and what follows the env's auto-reset is ignored.
+A map's trials run in chunks (on a CPU 32 trials each, grouped by pair; on an accelerator all at
+once), one jitted rollout call per chunk: the env steps the chunk's trials in lockstep inside a
+`lax.while_loop` that ends when every one of them has finished its first episode, or after
+`cfg.max_steps` steps, so a pair that runs to the timeout keeps only its own chunks stepping.
+Each trial counts its first episode only: its outcome, step count, path length and stuck test
+are frozen at its first done and what follows the env's auto-reset is ignored.
 
 Definitions of the per-trial quantities:
 
@@ -55,6 +60,8 @@ STUCK_STEPS = 200
 STUCK_RADIUS = 2.0
 """Metres: radius of the circle a stuck robot stayed inside."""
 OUTCOMES = ("running", "success", "collision", "timeout")
+CPU_TRIAL_CHUNK = 32
+"""Trials per rollout call on a CPU (see `run_trials`): measured against 64 and all at once."""
 """Names of the per-trial outcome codes 0..3 (0 only while a trial runs)."""
 
 EvalRecord = dict[str, Any]
@@ -341,6 +348,43 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
     return jax.jit(rollout)
 
 
+def _gather_chunks(parts: list[dict], order: np.ndarray, trials: int, recorded: int, size: int):
+    """The rollout outputs of chunks of `order` as one dict in trial order."""
+    first = {}
+    for i, t in enumerate(order):
+        first.setdefault(int(t), i)  # a padded chunk repeats a trial; keep its first copy
+    where = np.array([first[t] for t in range(trials)])
+    out = {}
+    for key in ("outcome", "steps", "path_length", "ring", "start", "goal"):
+        out[key] = np.concatenate([np.asarray(p[key]) for p in parts])[where]
+    # Paths: chunk c recorded its first rows; the recorded trials lead `order`, in order.
+    rows = [np.asarray(p["paths"]) for p in parts]
+    out["paths"] = np.concatenate(
+        [rows[k // size][k % size][None] for k in range(recorded)]
+        or [np.zeros((0, *rows[0].shape[1:]), np.float32)]
+    )
+    out["pose_gap"] = max(float(p["pose_gap"]) for p in parts)
+    return out
+
+
+def trial_chunk_size(chunk: int, trials: int) -> int:
+    """Trials per rollout call for `chunk` (-1 = automatic: `CPU_TRIAL_CHUNK` on a CPU, all at
+    once on an accelerator; 0 = all at once), balanced so the chunks have equal sizes."""
+    if chunk < 0:
+        chunk = CPU_TRIAL_CHUNK if jax.default_backend() == "cpu" else 0
+    if chunk == 0 or chunk >= trials:
+        return trials
+    return -(-trials // -(-trials // chunk))  # ceil(trials / number of chunks)
+
+
+def trial_order(pair: np.ndarray, recorded: int) -> np.ndarray:
+    """Trial indices in the order they are grouped into chunks: the `recorded` ones (whose
+    paths are kept) first, then the others by pair, so a pair whose trials all run to the
+    timeout keeps as few chunks stepping as possible."""
+    rest = np.arange(recorded, len(pair))
+    return np.concatenate([np.arange(recorded), rest[np.argsort(pair[recorded:], kind="stable")]])
+
+
 def run_trials(
     rollout: Callable,
     params: EnvParams,
@@ -349,17 +393,37 @@ def run_trials(
     trials: int,
     seed: int,
     policy_params=None,
+    record_paths: int = 0,
+    chunk: int = -1,
 ) -> TrialResults:
-    """Run `trials` keyed trials cycling through `pairs` [P, 2, 2] with a `make_rollout` fn."""
+    """Run `trials` keyed trials cycling through `pairs` [P, 2, 2] with a `make_rollout` fn
+    (made with the same `record_paths`), `trial_chunk_size(chunk)` trials per call.
+
+    Chunks run one after the other, each until its own trials have ended, so trials that end
+    early stop costing once their chunk is done; a trial's result does not depend on its chunk.
+    """
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
     pairs = np.asarray(pairs, np.float64)
     pair = np.arange(trials) % len(pairs)
-    starts = jnp.asarray(pairs[pair, 0], jnp.float32)
-    goals = jnp.asarray(pairs[pair, 1], jnp.float32)
-    out = jax.device_get(
-        rollout(params, jnp.int32(map_id), starts, goals, trial_keys(seed, trials), policy_params)
-    )
+    recorded = min(record_paths, trials)
+    size = trial_chunk_size(chunk, trials)
+    order = trial_order(pair, recorded)
+    order = np.concatenate([order, np.full(-len(order) % size, order[-1])])  # pad: repeat one
+    starts = jnp.asarray(pairs[pair[order], 0], jnp.float32)
+    goals = jnp.asarray(pairs[pair[order], 1], jnp.float32)
+    keys = trial_keys(seed, trials)[jnp.asarray(order)]
+    parts = []
+    for lo in range(0, len(order), size):
+        part = slice(lo, lo + size)
+        parts.append(
+            jax.device_get(
+                rollout(
+                    params, jnp.int32(map_id), starts[part], goals[part], keys[part], policy_params
+                )
+            )
+        )
+    out = _gather_chunks(parts, order, trials, recorded, size)
     if float(out["pose_gap"]) > 1e-4:
         raise RuntimeError(
             f"recomputed pre-reset poses differ from NavEnv.step's by {float(out['pose_gap'])} m; "
@@ -466,6 +530,7 @@ class Evaluator:
     """The protocol compiled once for some maps; call it with new policy weights each time.
 
     `policy_fn(policy_params, obs)` when called with weights, `policy_fn(obs)` with None.
+    `trial_chunk`: trials per rollout call (`trial_chunk_size`: -1 automatic, 0 all at once).
     """
 
     def __init__(
@@ -477,6 +542,7 @@ class Evaluator:
         seed: int = 0,
         pairs: Sequence[Any | None] | None = None,
         record_paths: int = 0,
+        trial_chunk: int = -1,
     ):
         if isinstance(maps, (Map, str, Path)):
             maps = [maps]
@@ -490,6 +556,7 @@ class Evaluator:
         self.env, self.params = make_env(loaded, cfg)
         self.rollout = make_rollout(self.env, policy_fn, record_paths)
         self.trials, self.seed, self.record_paths = trials, seed, record_paths
+        self.trial_chunk = trial_chunk
         self.pairs, self.pair_files = [], []
         for map_id, (src, stem) in enumerate(zip(maps, self.stems, strict=True)):
             given = None if pairs is None else pairs[map_id]
@@ -505,7 +572,15 @@ class Evaluator:
         for map_id, stem in enumerate(self.stems):
             p = self.pairs[map_id]
             res = run_trials(
-                self.rollout, self.params, map_id, p, self.trials, self.seed, policy_params
+                self.rollout,
+                self.params,
+                map_id,
+                p,
+                self.trials,
+                self.seed,
+                policy_params,
+                self.record_paths,
+                self.trial_chunk,
             )
             rec = summarize(res, p)
             rec["seed"] = int(self.seed)

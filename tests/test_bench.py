@@ -152,8 +152,13 @@ def test_bench_eval_worst_case_runs_every_trial_to_the_timeout(capfd):
     so the timing is the protocol's worst case."""
     from jaxnav.bench import main
 
-    main(["eval", "--trials", "4", "--max-steps", "20", "--hidden", "16", "16"])
+    main(["eval", "--trials", "40", "--max-steps", "20", "--hidden", "16", "16"])
     doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])
-    assert doc["bench"] == "eval" and doc["map"] == "test_3" and doc["trials"] == 4
+    assert doc["bench"] == "eval" and doc["map"] == "test_3" and doc["trials"] == 40
     assert doc["all_trials_ran_to_the_timeout"] and doc["timeout_rate"] == 1.0
     assert doc["wall_s"] > 0 and doc["trial_steps_per_s"] > 0
+    # Timed with the automatic chunks (two calls of 20 on a CPU) and all at once.
+    assert [r["trial_chunk"] for r in doc["runs"]] == [-1, 0]
+    assert [r["trials_per_call"] for r in doc["runs"]] == [20, 40]
+    assert doc["runs"][0]["timeout_rate"] == doc["runs"][1]["timeout_rate"] == 1.0
+    assert doc["speedup_auto_chunks_vs_all_at_once"] > 0

@@ -16,6 +16,7 @@ from jaxnav.config import EnvConfig
 from jaxnav.env import make_env
 from jaxnav.evaluation import (
     CI_LEVELS,
+    Evaluator,
     check_pairs,
     clopper_pearson,
     default_pairs,
@@ -24,7 +25,9 @@ from jaxnav.evaluation import (
     pairs_for,
     rate_record,
     start_headings,
+    trial_chunk_size,
     trial_keys,
+    trial_order,
 )
 from jaxnav.maps import Map, save_map, save_pairs
 
@@ -264,3 +267,32 @@ def test_circling_far_from_one_point_is_a_timeout_but_not_stuck() -> None:
     rec = evaluate_policy(circle, [open_room("big", cells=240)], CFG, trials=8, pairs=[pairs])
     check_totals(rec["big"])
     assert (rec["big"]["timeouts"], rec["big"]["stuck"]) == (8, 0)
+
+
+def test_trial_chunks_are_balanced_and_group_pairs() -> None:
+    assert trial_chunk_size(0, 200) == 200 and trial_chunk_size(500, 200) == 200
+    assert trial_chunk_size(32, 200) == 29  # 7 chunks of 29 (3 padded), not 32 + 32 + ... + 8
+    assert trial_chunk_size(8, 30) == 8
+    pair = np.arange(30) % 15
+    order = trial_order(pair, 4)
+    assert sorted(order) == list(range(30))
+    assert list(order[:4]) == [0, 1, 2, 3]  # the recorded trials lead, in order
+    assert list(pair[order[4:]]) == sorted(pair[4:])  # the rest grouped by pair
+
+
+@pytest.mark.parametrize("record", [0, 10])
+def test_chunked_trials_match_one_call(record: int) -> None:
+    # Mixed outcomes (straight ahead: 2 successes, 28 collisions at various steps); 4 chunks of 8
+    # (2 padded slots), the recorded paths spanning two chunks.
+    def run(chunk: int) -> dict:
+        ev = Evaluator(straight, [open_room()], CFG, TRIALS, 0, [PAIRS], record, trial_chunk=chunk)
+        return ev(None)["open"]
+
+    whole, parts = run(0), run(8)
+    whole_paths, parts_paths = whole.pop("paths", None), parts.pop("paths", None)
+    assert parts == whole
+    if record:
+        assert parts_paths["outcome"] == whole_paths["outcome"]
+        for key in ("xy", "valid", "start", "goal"):
+            np.testing.assert_array_equal(parts_paths[key], whole_paths[key])
+        assert len(parts_paths["outcome"]) == record
