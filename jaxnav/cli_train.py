@@ -28,6 +28,7 @@ PRESETS: dict[str, dict] = {
         warmup_steps=10_000,
         total_steps=512_000,
         delayed_reward=True,
+        delayed_horizon=3,
     ),
     "smoke": dict(
         maps=("maps/train_small.yaml",),
@@ -66,7 +67,8 @@ PRESETS: dict[str, dict] = {
 }
 """`default`: sized for a laptop CPU (2x256 networks, 32 robots, two updates per iteration,
 512 k transitions on the three training maps: the quick sweep's budget,
-delayed terminal rewards: chosen by measurement, see README "Training results");
+terminal rewards spread over the last 3 transitions rather than SPEC §7's 10: chosen by
+measurement, see README "Training results");
 `smoke`: seconds, for tests and CI, on train_small only; `gpu`: one accelerator (1024 robots,
 16 updates of batch 1024 per iteration; a starting point, not yet measured on a GPU: run
 `python -m jaxnav.bench gpu`); `paper`: SPEC §7 exactly (3x512, batch 256, one update per
@@ -82,8 +84,9 @@ class Args:
     """Train a LiDAR navigation policy (SAC or TD3) on occupancy maps.
 
     Unset flags take the preset's value. Presets: default (laptop CPU: 2x256 networks, 32 robots,
-    two updates per iteration, delayed terminal rewards, 512k transitions; smaller networks than
-    the paper's as they are faster per update on a CPU), smoke (seconds; tests; train_small only),
+    two updates per iteration, terminal rewards spread over the last 3 transitions, 512k
+    transitions; smaller networks than the paper's as they are faster per update on a CPU),
+    smoke (seconds; tests; train_small only),
     gpu (one accelerator: 1024 robots, 16 updates of batch 1024 per iteration; not yet measured
     on a GPU), paper (SPEC §7: 3x512, one update per transition, 20 000 episodes; accelerators).
     Every preset but smoke trains on the three bundled training maps.
@@ -132,6 +135,11 @@ class Args:
     """Spread terminal rewards over the last 10 stored transitions (SPEC §7). Unset: on for TD3
     and in the default preset (without it SAC on `ours` learns to circle safely instead of
     driving to the goal: 7% deterministic success after 16k updates, measured), else off."""
+    delayed_horizon: int | None = None
+    """Stored transitions a terminal reward is spread back over when delayed rewards are on
+    (SPEC §7: 10; default preset: 3, as a collision penalty spread over 10 steps taught the
+    robot to keep about a metre from walls and miss goals beside them, measured; the price is
+    more collisions on the 40 m map, see README)."""
     seed: int = 0
     """Seed of every random number in the run."""
     out: str | None = None
@@ -209,7 +217,7 @@ def build_config(args: Args):
     settings = dict(base)
     for name in (
         "num_envs total_steps total_episodes updates_per_iter batch_size buffer_size "
-        "warmup_steps hidden"
+        "warmup_steps hidden delayed_horizon"
     ).split():
         value = getattr(args, name)
         if value is not None:
@@ -253,6 +261,7 @@ def build_config(args: Args):
                 if args.delayed_reward is not None
                 else base.get("delayed_reward")
             ),
+            delayed_horizon=settings.get("delayed_horizon", TrainConfig.delayed_horizon),
             seed=args.seed,
         )
     except ValueError as err:

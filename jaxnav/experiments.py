@@ -116,8 +116,8 @@ SCALES: dict[str, Scale] = {
     "quick": Scale(
         preset="default",
         train_flags=tuple(
-            "--num-envs 32 --updates-per-iter 2 --total-steps 512000 --log-every 500 "
-            "--checkpoint-every 5000".split()
+            "--num-envs 32 --updates-per-iter 2 --total-steps 512000 --delayed-horizon 10 "
+            "--log-every 500 --checkpoint-every 5000".split()
         ),
         map_schedule="per-robot",
         train_eval_trials=15,

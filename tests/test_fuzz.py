@@ -256,6 +256,7 @@ TRAIN_FLAGS = {
     "--warmup-steps": INT_VALUES,
     "--hidden": ["256 256", "0", "-4 8", "8", "x", ""],
     "--delayed-reward": ["True", "False", "maybe"],
+    "--delayed-horizon": INT_VALUES,
     "--seed": INT_VALUES,
     "--log-every": INT_VALUES,
     "--checkpoint-every": INT_VALUES,

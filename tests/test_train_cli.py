@@ -94,6 +94,7 @@ def test_smoke_run_writes_the_run_folder_and_resume_and_rerun_are_exact(tmp_path
         (["--maps", "procedural:nope"], "procedural:nope"),
         (["--fidelity", "nope"], "--fidelity 'nope'"),
         (["--total-steps", "0", "--total-episodes", "0"], "--total-steps or --total-episodes"),
+        (["--delayed-horizon", "0"], "delayed_horizon must be an int >= 1"),
     ],
 )
 def test_bad_flags_fail_before_compiling(tmp_path: Path, flags, message: str) -> None:
@@ -101,6 +102,24 @@ def test_bad_flags_fail_before_compiling(tmp_path: Path, flags, message: str) ->
     assert proc.returncode == 2
     assert message in proc.stderr
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    "flags, horizon",
+    [
+        ([], 3),  # the default preset's choice (README "Training results")
+        (["--delayed-horizon", "10"], 10),
+        (["--preset", "paper"], 10),  # SPEC §7
+        (["--preset", "smoke", "--delayed-horizon", "3"], 3),
+    ],
+)
+def test_delayed_horizon_comes_from_the_flag_or_the_preset(flags, horizon: int) -> None:
+    import tyro
+
+    from jaxnav.cli_train import Args, build_config, resolve_run_options
+
+    cfg = build_config(resolve_run_options(tyro.cli(Args, args=flags)))
+    assert cfg.delayed_horizon == horizon
 
 
 def test_a_broken_map_file_is_named_and_leaves_no_run_folder(tmp_path: Path) -> None:
