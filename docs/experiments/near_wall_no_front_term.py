@@ -4,7 +4,8 @@
     python eval.py --actor /tmp/runs/nofront/actor.npz --map maps/train_small.yaml \
         --map maps/train_medium.yaml --map maps/train_large.yaml --trials 200
 
-Result in README.
+Result in README (measured
+with the horizon-10 preset of the time: add `--delayed-horizon 10` to repeat it).
 """
 
 import sys

@@ -1,10 +1,13 @@
 """Experiment: the default train.py with the goal distance observed as sqrt(min(d, 20) / 20)
-(more resolution near the goal) instead of min(d, 20) / 20; evaluated at the end of the same
-process (an exported actor.npz would be fed the unchanged observation by eval.py).
+(more resolution near the goal) instead of min(d, 20) / 20, and with `--lidar-too` the 57 LiDAR
+minima as their square roots as well (more resolution near walls); evaluated at the end of the
+same process (an exported actor.npz would be fed the unchanged observation by eval.py).
 
     python docs/experiments/near_wall_sqrt_distance.py /tmp/runs/sqrtd [--seed 1]
+    python docs/experiments/near_wall_sqrt_distance.py /tmp/runs/sqrtall --lidar-too
 
-Result in README.
+Results in README. (They were measured with the horizon-10 preset of the time: add
+`--delayed-horizon 10` to repeat them.)
 """
 
 import sys
@@ -14,6 +17,8 @@ import jax.numpy as jnp
 import jaxnav.cli_train as T
 from jaxnav import env as E
 from jaxnav.sim.kinematics import wrap_angle
+
+LIDAR_TOO = "--lidar-too" in sys.argv
 
 
 def _observe(self, pose, goal, velocity, lidar_min, params):
@@ -29,8 +34,11 @@ def _observe(self, pose, goal, velocity, lidar_min, params):
             velocity[1] / params.w_max,
         ]
     )
-    return jnp.concatenate([head, lidar_min]).astype(jnp.float32)
+    return jnp.concatenate([head, jnp.sqrt(lidar_min) if LIDAR_TOO else lidar_min]).astype(
+        jnp.float32
+    )
 
 
 E.NavEnv._observe = _observe
-sys.exit(T.main(["--out", sys.argv[1], *sys.argv[2:]]))
+argv = [a for a in sys.argv[2:] if a != "--lidar-too"]
+sys.exit(T.main(["--out", sys.argv[1], *argv]))
