@@ -60,9 +60,9 @@ STUCK_STEPS = 200
 STUCK_RADIUS = 2.0
 """Metres: radius of the circle a stuck robot stayed inside."""
 OUTCOMES = ("running", "success", "collision", "timeout")
-CPU_TRIAL_CHUNK = 32
-"""Trials per rollout call on a CPU (see `run_trials`): measured against 64 and all at once."""
 """Names of the per-trial outcome codes 0..3 (0 only while a trial runs)."""
+CPU_TRIAL_CHUNK = 32
+"""Trials per rollout call on a CPU (see `run_trials`): measured against 16, 64 and all at once."""
 
 EvalRecord = dict[str, Any]
 """One map's evaluation summary (plain, JSON-able dict; see `summarize`)."""
@@ -348,21 +348,16 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
     return jax.jit(rollout)
 
 
-def _gather_chunks(parts: list[dict], order: np.ndarray, trials: int, recorded: int, size: int):
-    """The rollout outputs of chunks of `order` as one dict in trial order."""
-    first = {}
-    for i, t in enumerate(order):
-        first.setdefault(int(t), i)  # a padded chunk repeats a trial; keep its first copy
-    where = np.array([first[t] for t in range(trials)])
+def _gather_chunks(parts: list[dict], order: np.ndarray, trials: int, recorded: int) -> dict:
+    """The rollout outputs of the chunks of `order` (trials, then padding) in trial order."""
+    where = np.empty(trials, np.int64)
+    where[order[:trials]] = np.arange(trials)  # the padding after them repeats a trial
     out = {}
     for key in ("outcome", "steps", "path_length", "ring", "start", "goal"):
         out[key] = np.concatenate([np.asarray(p[key]) for p in parts])[where]
-    # Paths: chunk c recorded its first rows; the recorded trials lead `order`, in order.
-    rows = [np.asarray(p["paths"]) for p in parts]
-    out["paths"] = np.concatenate(
-        [rows[k // size][k % size][None] for k in range(recorded)]
-        or [np.zeros((0, *rows[0].shape[1:]), np.float32)]
-    )
+    # Each chunk recorded its first rows and the recorded trials lead `order`, so the first
+    # `recorded` rows of all chunks' paths are theirs, in order.
+    out["paths"] = np.concatenate([np.asarray(p["paths"]) for p in parts])[:recorded]
     out["pose_gap"] = max(float(p["pose_gap"]) for p in parts)
     return out
 
@@ -423,7 +418,7 @@ def run_trials(
                 )
             )
         )
-    out = _gather_chunks(parts, order, trials, recorded, size)
+    out = _gather_chunks(parts, order, trials, recorded)
     if float(out["pose_gap"]) > 1e-4:
         raise RuntimeError(
             f"recomputed pre-reset poses differ from NavEnv.step's by {float(out['pose_gap'])} m; "
