@@ -1,11 +1,17 @@
 """Per-robot grid of known cells and the information gain G of each scan (SPEC §5).
 
 A coarse cell becomes known when a beam crosses it before (or at) its hit. Instead of walking
-every beam through the grid, every cell in view is tested at once: the beams whose directions
-fall inside the cell's angular extent are found from its corners, the longest of their ranges is
-read from a sparse max-table in two gathers, and the cell counts as seen when that range
-reaches the cell's entry distance. Cells right beside the sensor count as seen unless they lie
-in the blind sector behind it. Tests bound the error against an exact traversal of every beam.
+every beam through the grid, every cell face in view is tested at once: the bearings of the
+face's two corners give the beams aimed at it, the longest of their reaches along the face's
+axis is read from a sparse max-table in two gathers, and the face counts as crossed when that
+reach gets past the face's plane. A cell is seen when the face it shows the sensor is crossed.
+Cells right beside the sensor count as seen unless they lie in the blind sector behind it.
+Tests bound the error against an exact traversal of every beam.
+
+Speed on a CPU decides the layout: corner bearings come from a polynomial arctan2
+(`jaxnav.sim.angles`), faces are tested once per lattice edge (each is shared by two cells),
+and the table gathers run in a two-step loop so XLA computes their indices in vectorised code
+rather than inside each gather (BENCHMARKS.md, `env`).
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import numpy as np
 
 from jaxnav.config import EnvConfig
 from jaxnav.mapbank import MapBank
-from jaxnav.sim.kinematics import wrap_angle
+from jaxnav.sim.angles import arctan2, wrap_once
 from jaxnav.sim.lidar import beam_offsets
 
 WIDE_EXTENT = math.radians(45.0)
@@ -91,43 +97,44 @@ def visible_cells(
     a = (a0 + jnp.arange(va))[:, None].astype(jnp.float32)
     b = (b0 + jnp.arange(vb))[None, :].astype(jnp.float32)
     in_grid = (a >= 0) & (a < n_rows) & (b >= 0) & (b < n_cols)
-    # Cell boxes relative to the sensor; the faces that look towards it.
-    x0, y0 = ox + b * kc - x, oy + a * kc - y
-    x1, y1 = x0 + kc, y0 + kc
-    x_near = jnp.where(x0 > 0, x0, x1)  # face plane seen along x (if the sensor is not level)
-    y_near = jnp.where(y0 > 0, y0, y1)
-    x_faces = (x0 > 0) | (x1 < 0)
-    y_faces = (y0 > 0) | (y1 < 0)
-    inside = ~x_faces & ~y_faces
-    # Angles of the corners relative to the direction of the cell's centre.
-    cx, cy = x0 + 0.5 * kc, y0 + 0.5 * kc
-    rho = jnp.maximum(jnp.sqrt(cx * cx + cy * cy), 1e-6)
-    ucx, ucy = cx / rho, cy / rho
-    phi = wrap_angle(jnp.arctan2(cy, cx) - theta)
-
-    def rel(qx, qy):
-        along = ucx * qx + ucy * qy
-        return jnp.arctan((ucx * qy - ucy * qx) / jnp.maximum(along, 1e-3)), along
-
-    (t00, al00), (t10, al10) = rel(x0, y0), rel(x1, y0)
-    (t01, al01), (t11, al11) = rel(x0, y1), rel(x1, y1)
-    corners = (t00, t10, t01, t11)
-    t_xa, t_xb = jnp.where(x0 > 0, t00, t10), jnp.where(x0 > 0, t01, t11)  # the x face's ends
-    t_ya, t_yb = jnp.where(y0 > 0, t00, t01), jnp.where(y0 > 0, t10, t11)  # the y face's ends
-    # Boxes right beside the sensor (a corner not in front of it, or an angular extent over
+    # Corner lattice relative to the sensor, one row and column beyond the block's own corners,
+    # so that both kinds of edge fit one [2, va + 1, vb + 1] array: axis 0 holds the edges
+    # from corner (i, j) to (i + 1, j) (planes x = qx[j]), axis 1 those from (i, j) to (i, j + 1).
+    qy = oy + (a0 + jnp.arange(va + 2)).astype(jnp.float32) * kc - y  # [va + 2] metres
+    qx = ox + (b0 + jnp.arange(vb + 2)).astype(jnp.float32) * kc - x  # [vb + 2] metres
+    bearing = wrap_once(arctan2(qy[:, None], qx[None, :]) - theta)  # [va + 2, vb + 2] radians
+    axis = jnp.arange(2)[:, None, None]
+    start = bearing[None, : va + 1, : vb + 1]
+    end = jnp.where(axis == 0, bearing[None, 1:, : vb + 1], bearing[None, : va + 1, 1:])
+    plane = jnp.where(axis == 0, qx[None, None, : vb + 1], qy[None, : va + 1, None])
+    crossed = _edges_crossed(_endpoint_tables(ranges, theta, cfg), axis, plane, start, end, cfg)
+    edge_x, edge_y = crossed[0, :va, :], crossed[1, :, :vb]
+    # Each cell shows the sensor the face on its near side along each axis (none when level).
+    x0, x1 = qx[None, :vb], qx[None, 1 : vb + 1]
+    y0, y1 = qy[:va, None], qy[1 : va + 1, None]
+    seen_x = jnp.where(x0 > 0, edge_x[:, :-1], (x1 < 0) & edge_x[:, 1:])
+    seen_y = jnp.where(y0 > 0, edge_y[:-1, :], (y1 < 0) & edge_y[1:, :])
+    inside = (x0 <= 0) & (x1 >= 0) & (y0 <= 0) & (y1 >= 0)
+    # Boxes right beside the sensor (within a quarter cell, or an angular extent over
     # WIDE_EXTENT) count as seen unless they lie in the blind sector behind it.
-    extent = functools.reduce(jnp.maximum, corners) - functools.reduce(jnp.minimum, corners)
-    beside = (functools.reduce(jnp.minimum, (al00, al10, al01, al11)) <= 1e-3) | (
-        extent > WIDE_EXTENT
-    )
-    half_fov = math.radians(cfg.fov_deg) / 2.0
-    table = _endpoint_tables(ranges, theta, cfg)
-    seen_x = _face_reached(table, 0, x_near, phi, t_xa, t_xb, cfg)
-    seen_y = _face_reached(table, 1, y_near, phi, t_ya, t_yb, cfg)
-    far_seen = (x_faces & seen_x) | (y_faces & seen_y)
-    near_seen = jnp.abs(phi) <= half_fov + math.pi / 4
-    seen = inside | jnp.where(beside, near_seen, far_seen)
+    b00 = bearing[:va, :vb]
+    turns = [wrap_once(bearing[i : i + va, j : j + vb] - b00) for i, j in ((0, 1), (1, 0), (1, 1))]
+    extent = _max(*turns, 0.0) - _min(*turns, 0.0)
+    dx = jnp.maximum(jnp.maximum(x0, -x1), 0.0)
+    dy = jnp.maximum(jnp.maximum(y0, -y1), 0.0)
+    beside = (dx * dx + dy * dy < (0.25 * kc) ** 2) | (extent > WIDE_EXTENT)
+    phi = wrap_once(arctan2(y0 + 0.5 * kc, x0 + 0.5 * kc) - theta)  # bearing of the centre
+    near_seen = jnp.abs(phi) <= math.radians(cfg.fov_deg) / 2.0 + math.pi / 4
+    seen = inside | jnp.where(beside, near_seen, seen_x | seen_y)
     return seen & in_grid, (a0, b0)
+
+
+def _max(*values):
+    return functools.reduce(jnp.maximum, values)
+
+
+def _min(*values):
+    return functools.reduce(jnp.minimum, values)
 
 
 def _endpoint_tables(ranges: jax.Array, theta: jax.Array, cfg: EnvConfig) -> jax.Array:
@@ -137,26 +144,35 @@ def _endpoint_tables(ranges: jax.Array, theta: jax.Array, cfg: EnvConfig) -> jax
     |plane| on the face's axis tells whether it got past the plane.
     """
     half_fov = math.radians(cfg.fov_deg) / 2.0
-    world = theta + jnp.asarray(beam_offsets(cfg))
+    offsets = beam_offsets(cfg)
     spacing = 2.0 * half_fov / (cfg.num_beams - 1)
     # A face within WIDE_EXTENT spans at most this many beams; two windows of 2**levels cover it.
     levels = max(1, math.floor(math.log2(WIDE_EXTENT / spacing + 2)))
-    ends = (jnp.abs(ranges * jnp.cos(world)), jnp.abs(ranges * jnp.sin(world)))
+    # Beam directions by rotating the fixed offsets (one sine and cosine per scan, not per beam).
+    cos_off, sin_off = jnp.asarray(np.cos(offsets)), jnp.asarray(np.sin(offsets))
+    cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
+    ux = cos_t * cos_off - sin_t * sin_off
+    uy = sin_t * cos_off + cos_t * sin_off
+    ends = (jnp.abs(ranges * ux), jnp.abs(ranges * uy))  # [n] metres each
     return jnp.concatenate([_max_table(v, levels) for v in ends]).reshape(2, levels + 1, -1)
 
 
-def _face_reached(table, axis: int, plane, phi, t_a, t_b, cfg: EnvConfig) -> jax.Array:
-    """Whether a beam aimed between two corners of a face ends beyond the face's plane."""
+def _edges_crossed(tables, axis, plane, start, end, cfg: EnvConfig) -> jax.Array:
+    """Whether a beam aimed between an edge's corners (bearings `start`, `end`) gets past its
+    plane (`plane`, metres along `axis`: 0 = x, 1 = y)."""
     nb = cfg.num_beams
     half_fov = math.radians(cfg.fov_deg) / 2.0
     spacing = 2.0 * half_fov / (nb - 1)
-    lo, hi = phi + jnp.minimum(t_a, t_b), phi + jnp.maximum(t_a, t_b)
+    turn = wrap_once(end - start)
+    lo, hi = start + jnp.minimum(turn, 0.0), start + jnp.maximum(turn, 0.0)
     # An extent that crosses +-pi reaches the field of view at one end only; shift it there.
     shift = jnp.where(lo > half_fov, -2 * jnp.pi, jnp.where(hi < -half_fov, 2 * jnp.pi, 0.0))
     first = jnp.ceil((lo + shift + half_fov) / spacing)
     last = jnp.floor((hi + shift + half_fov) / spacing)
     has_beam = (last >= first) & (last >= 0) & (first <= nb - 1)
-    reach = _interval_max(table, axis, jnp.clip(first, 0, nb - 1), jnp.clip(last, 0, nb - 1))
+    first = jnp.clip(first, 0, nb - 1).astype(jnp.int32)
+    last = jnp.clip(last, 0, nb - 1).astype(jnp.int32)
+    reach = _interval_max(tables, axis, first, last)
     return has_beam & (reach >= jnp.abs(plane))
 
 
@@ -171,15 +187,18 @@ def _max_table(values: jax.Array, num_levels: int) -> jax.Array:
 
 
 def _interval_max(tables: jax.Array, which, first, last) -> jax.Array:
-    """Max of values[first..last] (inclusive, float indices) of table `which` of `tables`."""
+    """Max of values[first..last] (inclusive int indices, last >= first or both clipped to one
+    beam) of table `which` of `tables` [tables, levels, n]."""
     _, num_levels, n = tables.shape
-    flat = tables.reshape(-1)
-    length = jnp.maximum(last - first + 1.0, 1.0)
-    level = jnp.minimum(jnp.floor(jnp.log2(length) + 1e-6), num_levels - 1)
+    length = jnp.maximum(last - first + 1, 1)
+    level = sum((length >= 2**k).astype(jnp.int32) for k in range(1, num_levels))
     row = (which * num_levels + level) * n
-    i1 = (row + first).astype(jnp.int32)
-    i2 = (row + last - jnp.exp2(level) + 1.0).astype(jnp.int32)
-    return jnp.maximum(flat[i1], flat[i2])
+    flat = tables.reshape(-1)
+    # The two gathers run as a loop over a stacked index array: XLA:CPU would otherwise fuse
+    # the whole index computation into each gather, which it evaluates one element at a time.
+    indices = jnp.stack([row + first, row + last + 1 - jnp.left_shift(1, level)])
+    both = jax.lax.map(lambda i: flat.at[i].get(mode="promise_in_bounds"), indices)
+    return jnp.maximum(both[0], both[1])
 
 
 def update_knowledge(

@@ -91,10 +91,14 @@ def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float
     limit = max_range / res
     tiny = 1e-12
 
-    def body(_, carry):
-        t, done = carry
+    def directions():
         ux = rot[0] * cos_off - rot[1] * sin_off
         uy = rot[1] * cos_off + rot[0] * sin_off
+        return ux, uy
+
+    def locate(t):
+        """Cell (col, row) of each beam's point at t, and its entry index in `rays`."""
+        ux, uy = directions()
         along_x = jnp.abs(ux) >= jnp.abs(uy)
         direction = jnp.where(along_x, jnp.where(ux > 0, 0, 1), jnp.where(uy > 0, 2, 3))
         # Look a hair ahead on each axis so a point on a cell boundary counts as the next cell.
@@ -103,7 +107,17 @@ def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float
         index = (
             (map_id * 4 + direction) * plane + row.astype(jnp.int32) * wp + col.astype(jnp.int32)
         )
+        return col, row, index
+
+    def body(_, carry):
+        # The entry index arrives with the carry (computed at the end of the previous
+        # iteration): XLA:CPU would otherwise fuse its whole computation into the gather,
+        # which it evaluates one element at a time rather than in vector code.
+        t, done, index = carry
         entry = rays[index].astype(jnp.int32)
+        ux, uy = directions()
+        along_x = jnp.abs(ux) >= jnp.abs(uy)
+        col, row, _ = locate(t)
         clear = (entry & 0xFF).astype(jnp.float32)
         run = (entry >> 8).astype(jnp.float32)
         inv_x = 1.0 / jnp.where(jnp.abs(ux) < tiny, tiny, ux)
@@ -116,9 +130,10 @@ def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float
         t_new = jnp.minimum(jnp.maximum(t + clear - 1.0, run_end), limit)
         hit = clear == 0
         t = jnp.where(done | hit, t, t_new)
-        return t, done | hit | (t >= limit)
+        return t, done | hit | (t >= limit), locate(t)[2]
 
-    t, done = jax.lax.fori_loop(0, iters, body, (t / res, done))
+    t0 = t / res
+    t, done, _ = jax.lax.fori_loop(0, iters, body, (t0, done, locate(t0)[2]))
     return t * res, done
 
 
