@@ -102,7 +102,9 @@ def visible_cells(
     # from corner (i, j) to (i + 1, j) (planes x = qx[j]), axis 1 those from (i, j) to (i, j + 1).
     qy = oy + (a0 + jnp.arange(va + 2)).astype(jnp.float32) * kc - y  # [va + 2] metres
     qx = ox + (b0 + jnp.arange(vb + 2)).astype(jnp.float32) * kc - x  # [vb + 2] metres
-    bearing = wrap_once(arctan2(qy[:, None], qx[None, :]) - theta)  # [va + 2, vb + 2] radians
+    # Row by row in a loop, so the bearings are stored once rather than recomputed inside
+    # every fused consumer.
+    bearing = jax.lax.map(lambda row_y: wrap_once(arctan2(row_y, qx) - theta), qy)  # [va+2, vb+2]
     axis = jnp.arange(2)[:, None, None]
     start = bearing[None, : va + 1, : vb + 1]
     end = jnp.where(axis == 0, bearing[None, 1:, : vb + 1], bearing[None, : va + 1, 1:])
