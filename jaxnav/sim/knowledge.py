@@ -9,9 +9,10 @@ Cells right beside the sensor count as seen unless they lie in the blind sector 
 Tests bound the error against an exact traversal of every beam.
 
 Speed on a CPU decides the layout: corner bearings come from a polynomial arctan2
-(`jaxnav.sim.angles`), faces are tested once per lattice edge (each is shared by two cells),
-and the table gathers run in a two-step loop so XLA computes their indices in vectorised code
-rather than inside each gather (BENCHMARKS.md, `env`).
+(`jaxnav.sim.angles`) and are computed once per lattice corner (in a row loop, so XLA stores
+them instead of recomputing them in each consumer), faces are tested once per lattice edge
+(each is shared by two cells), and the table gathers run in a two-step loop so XLA computes
+their indices in vectorised code rather than inside each gather (BENCHMARKS.md, `env`).
 """
 
 from __future__ import annotations
@@ -189,8 +190,8 @@ def _max_table(values: jax.Array, num_levels: int) -> jax.Array:
 
 
 def _interval_max(tables: jax.Array, which, first, last) -> jax.Array:
-    """Max of values[first..last] (inclusive int indices, last >= first or both clipped to one
-    beam) of table `which` of `tables` [tables, levels, n]."""
+    """Max of values[first..last] (inclusive int indices) of table `which` of `tables`
+    [tables, levels, n]. An empty interval (last < first) reads one entry; callers mask it."""
     _, num_levels, n = tables.shape
     length = jnp.maximum(last - first + 1, 1)
     level = sum((length >= 2**k).astype(jnp.int32) for k in range(1, num_levels))
