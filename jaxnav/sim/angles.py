@@ -28,7 +28,7 @@ def _arctan_unit(r: jax.Array) -> jax.Array:
 
 
 def arctan2(y: jax.Array, x: jax.Array) -> jax.Array:
-    """Four-quadrant arctan(y / x) in [-pi, pi], within 4 float32 ulps of `jnp.arctan2`.
+    """Four-quadrant arctan(y / x) in [-pi, pi], within 4 float32 ulps of the exact value.
 
     arctan2(0, 0) is 0 (and pi for x < 0); signed zeros are not distinguished.
     """

@@ -28,7 +28,7 @@ import numpy as np
 from jaxnav.config import EnvConfig
 from jaxnav.mapbank import MapBank
 from jaxnav.sim.angles import arctan2, wrap_once
-from jaxnav.sim.lidar import beam_offsets
+from jaxnav.sim.lidar import beam_offsets, rotate_beams
 
 WIDE_EXTENT = math.radians(45.0)
 """Cells wider than this as seen from the sensor (the few right beside it) skip the beam test."""
@@ -153,9 +153,7 @@ def _endpoint_tables(ranges: jax.Array, theta: jax.Array, cfg: EnvConfig) -> jax
     levels = max(1, math.floor(math.log2(WIDE_EXTENT / spacing + 2)))
     # Beam directions by rotating the fixed offsets (one sine and cosine per scan, not per beam).
     cos_off, sin_off = jnp.asarray(np.cos(offsets)), jnp.asarray(np.sin(offsets))
-    cos_t, sin_t = jnp.cos(theta), jnp.sin(theta)
-    ux = cos_t * cos_off - sin_t * sin_off
-    uy = sin_t * cos_off + cos_t * sin_off
+    ux, uy = rotate_beams((jnp.cos(theta), jnp.sin(theta)), cos_off, sin_off)
     ends = (jnp.abs(ranges * ux), jnp.abs(ranges * uy))  # [n] metres each
     return jnp.concatenate([_max_table(v, levels) for v in ends]).reshape(2, levels + 1, -1)
 

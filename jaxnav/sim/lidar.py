@@ -26,6 +26,12 @@ def beam_offsets(cfg: EnvConfig) -> np.ndarray:
     return np.linspace(-half, half, cfg.num_beams).astype(np.float32)
 
 
+def rotate_beams(rot, cos_off, sin_off) -> tuple[jax.Array, jax.Array]:
+    """World directions (ux, uy) of beams at fixed offsets (their cos, sin) from a heading
+    given as rot = (cos, sin): one sine and cosine per scan instead of one per beam."""
+    return rot[0] * cos_off - rot[1] * sin_off, rot[1] * cos_off + rot[0] * sin_off
+
+
 def cast_rays(
     bank: MapBank,
     map_id: jax.Array,
@@ -92,9 +98,7 @@ def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float
     tiny = 1e-12
 
     def directions():
-        ux = rot[0] * cos_off - rot[1] * sin_off
-        uy = rot[1] * cos_off + rot[0] * sin_off
-        return ux, uy
+        return rotate_beams(rot, cos_off, sin_off)
 
     def locate(t):
         """Cell (col, row) of each beam's point at t, and its entry index in `rays`."""
