@@ -41,9 +41,17 @@ class EnvConfig:
     """Half-width in metres of the uniform per-beam noise (only applied when a key is given)."""
     beam_group: int = 12
     """Consecutive beams whose minimum forms one observation value (684 / 12 = 57)."""
-    lidar_schedule: tuple[tuple[int, float], ...] = ((16, 1.0), (24, 1 / 6), (64, 1 / 32))
-    """Ray-marcher phases as (iterations, fraction of beams): each phase marches at most that
-    fraction of the beams, chosen among the unfinished ones (see `jaxnav.sim.lidar`)."""
+    lidar_schedule: tuple[tuple[int, float], ...] = (
+        (16, 1.0),
+        (8, 0.25),
+        (8, 0.08),
+        (16, 0.02),
+        (16, 0.004),
+    )
+    """Ray-marcher phases as (iterations, fraction of the batch's beam blocks): the first
+    marches every beam, each later one the first blocks with an unfinished beam among the
+    previous phase's, and the last repeats until every beam has ended (see
+    `jaxnav.sim.lidar`). A speed setting only: the ranges are the same for any schedule."""
 
     # --- episode (SPEC §4) ---
     goal_radius: float = 0.5

@@ -153,6 +153,35 @@ def test_lidar_jit_and_no_jit_agree() -> None:
     np.testing.assert_allclose(fast, slow, atol=1e-4)
 
 
+def test_lidar_ranges_do_not_depend_on_the_schedule() -> None:
+    """The schedule only orders the march: one long phase, the default phases and a cramped
+    schedule whose last phase must repeat many times all give the same ranges, bit for bit."""
+    m = scattered_map(7)
+    bank = bank_of(m)
+    poses = jnp.asarray(free_poses(m, 24, 7))
+
+    def scans(schedule):
+        cfg = CFG.replace(lidar_schedule=schedule)
+        return np.asarray(jax.jit(jax.vmap(lambda p: scan_bank(bank, 0, p, cfg)))(poses))
+
+    one_phase = scans(((400, 1.0),))
+    np.testing.assert_array_equal(scans(CFG.lidar_schedule), one_phase)
+    np.testing.assert_array_equal(scans(((3, 1.0), (2, 0.3), (4, 0.15))), one_phase)
+
+
+def test_lidar_pooled_batch_matches_each_robot_alone() -> None:
+    """Under vmap the robots' beams share the phases; each robot still gets its own scan,
+    whoever else is in the batch."""
+    m = scattered_map(8)
+    bank = bank_of(m)
+    poses = jnp.asarray(free_poses(m, 16, 8))
+    batch = jax.jit(jax.vmap(lambda p: scan_bank(bank, 0, p, CFG)))
+    together = np.asarray(batch(poses))
+    alone = np.stack([np.asarray(scan_bank(bank, 0, p, CFG)) for p in poses[:3]])
+    np.testing.assert_allclose(together[:3], alone, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(batch(poses[:5])), together[:5], atol=1e-5)
+
+
 # ----------------------------------------------------------------------------- collision, motion
 
 

@@ -3,11 +3,23 @@
 Each iteration every unfinished beam either jumps by the clearance bound stored in its cell
 (safe: no obstacle is that close) or, where that bound is smaller, steps exactly to the cell's
 exit. A beam ends when it enters an occupied cell (range = the exact entry distance) or reaches
-the maximum range, so ranges are exact grid traversals unless the iteration cap cuts a beam
-short (it then reads the distance it reached, a lower bound).
+the maximum range, so ranges are exact grid traversals. The march is the same function applied
+until a beam ends, so how the iterations are scheduled decides the speed, never the ranges.
+
+Most beams end within 8-16 iterations; a few grazing along walls need 40 or more. The schedule
+(`EnvConfig.lidar_schedule`) marches every beam for a few iterations, then ever smaller sets of
+the beams still unfinished. Under `vmap` the robots' beams are pooled (`jax.custom_batching`):
+each phase takes a fraction of the whole batch's beams, not of each robot's, so a phase's size
+follows the batch's average, while one robot may have many long beams. The last phase repeats
+until every beam has ended (at most `MAX_TAIL_ROUNDS` times), so a crowded phase only delays
+a beam. BENCHMARKS.md (`env`, 2026-12-18) has the measurements behind the default schedule.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -18,6 +30,14 @@ from jaxnav.mapbank import MapBank, as_bank
 
 _NUDGE = 1e-3
 """Cells the marcher looks ahead on each axis to decide which cell a boundary point is in."""
+
+MAX_TAIL_ROUNDS = 64
+"""Most repeats of the schedule's last phase; a beam still unfinished then (none seen on the
+bundled maps) reads the distance it reached, a lower bound."""
+
+_MIN_PHASE_BEAMS = 32
+"""Fewest beams a phase after the first marches (unless fewer exist): small batches then need
+few repeats of the last phase."""
 
 
 def beam_offsets(cfg: EnvConfig) -> np.ndarray:
@@ -32,6 +52,32 @@ def rotate_beams(rot, cos_off, sin_off) -> tuple[jax.Array, jax.Array]:
     return rot[0] * cos_off - rot[1] * sin_off, rot[1] * cos_off + rot[0] * sin_off
 
 
+BLOCK = 4
+"""Adjacent beams of one robot that phases after the first select together: the unfinished
+ones are found among R * B / BLOCK blocks rather than R * B beams (that search is the costly
+part of a phase), and neighbours tend to finish together."""
+
+
+def block_size(per_robot: int) -> int:
+    """Beams per block: `BLOCK`, or the largest divisor of `per_robot` below it."""
+    return max(g for g in range(1, BLOCK + 1) if per_robot % g == 0)
+
+
+def phase_sizes(schedule, blocks: int, block: int) -> list[int]:
+    """Blocks marched by each phase of `schedule` among `blocks` pooled blocks of `block` beams:
+    the fraction of `blocks`, after the first phase at least `_MIN_PHASE_BEAMS` beams' worth,
+    rounded up to whole vector registers (8 beams), never more than the phase before."""
+    step = 8 // math.gcd(8, block)
+    sizes = []
+    for i, (_, frac) in enumerate(schedule):
+        k = math.ceil(frac * blocks)
+        if i:
+            k = max(k, math.ceil(_MIN_PHASE_BEAMS / block))
+        k = min(blocks, step * math.ceil(k / step), sizes[-1] if sizes else blocks)
+        sizes.append(max(1, k))
+    return sizes
+
+
 def cast_rays(
     bank: MapBank,
     map_id: jax.Array,
@@ -41,75 +87,195 @@ def cast_rays(
     max_range: float,
     schedule: tuple[tuple[int, float], ...],
 ) -> jax.Array:
-    """Distances in metres from `start` [2] along `heading` + `offsets` [B] to the first obstacle.
+    """Distances in metres [B] from `start` [2] along `heading` + `offsets` [B] to the first
+    obstacle (or `max_range`). Under `vmap` the robots' beams share each phase of `schedule`
+    (module docstring); the ranges do not depend on how the robots are batched."""
+    return _pooled_caster(offsets.tobytes(), max_range, tuple(schedule))(
+        bank, map_id, start, heading
+    )
 
-    `schedule` lists (iterations, fraction of beams): each phase marches that many iterations on
-    at most that fraction of the beams, picked among those still unfinished, so the few beams
-    grazing along walls get many iterations without every beam paying for them.
-    """
-    num = offsets.shape[0]
-    cos_off, sin_off = jnp.asarray(np.cos(offsets)), jnp.asarray(np.sin(offsets))
-    rot = (jnp.cos(heading), jnp.sin(heading))
-    t = jnp.zeros(num, jnp.float32)
-    done = jnp.zeros(num, bool)
-    for iters, frac in schedule:
-        k = min(num, max(1, int(round(frac * num))))
-        if k == num:
-            t, done = _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range, iters)
-            continue
-        (idx,) = jnp.nonzero(~done, size=k, fill_value=num)
-        valid = idx < num
-        sel = jnp.minimum(idx, num - 1)
-        t_sub, done_sub = _march(
-            bank,
-            map_id,
-            start,
-            rot,
-            cos_off[sel],
-            sin_off[sel],
-            t[sel],
-            done[sel] | ~valid,
-            max_range,
-            iters,
+
+@functools.lru_cache(maxsize=64)
+def _pooled_caster(offsets_bytes: bytes, max_range: float, schedule):
+    """`cast(bank, map_id, start, heading)` for one robot, with a vmap rule that pools beams."""
+    offsets = np.frombuffer(offsets_bytes, np.float32)
+
+    def batch(bank, map_id, start, heading):
+        return cast_batch(bank, map_id, start, heading, offsets, max_range, schedule)
+
+    @jax.custom_batching.custom_vmap
+    def cast(bank, map_id, start, heading):
+        return batch(bank, map_id[None], start[None], heading[None])[0]
+
+    @cast.def_vmap
+    def cast_vmapped(axis_size, in_batched, bank, map_id, start, heading):
+        bank_batched, *robot_batched = in_batched
+        if any(jax.tree_util.tree_leaves(bank_batched)):
+            # A batch of map banks: march each robot on its own (plain vmap semantics).
+            def single(bk, m, s, h):
+                return batch(bk, m[None], s[None], h[None])[0]
+
+            axes = jax.tree_util.tree_map(lambda b: 0 if b else None, list(in_batched))
+            return jax.vmap(single, in_axes=tuple(axes))(bank, map_id, start, heading), True
+        map_id, start, heading = (
+            x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+            for x, b in zip((map_id, start, heading), robot_batched, strict=True)
         )
-        t = t.at[idx].set(t_sub, mode="drop")
-        done = done.at[idx].set(done_sub, mode="drop")
-    return t
+        return batch(bank, map_id, start, heading), True
+
+    return cast
 
 
-def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float, iters: int):
-    """Advance beams (t [B] metres, done [B]) by `iters` jump-or-cell-step iterations.
+def cast_batch(
+    bank: MapBank,
+    map_id: jax.Array,
+    start: jax.Array,
+    heading: jax.Array,
+    offsets: np.ndarray,
+    max_range: float,
+    schedule: tuple[tuple[int, float], ...],
+) -> jax.Array:
+    """`cast_rays` for R robots at once: map_id [R], start [R, 2], heading [R] -> [R, B] metres.
+
+    The first phase marches every beam as an [R, B] block. Later phases take the first blocks
+    of adjacent beams with a beam unfinished, among the previous phase's blocks; the last one
+    repeats, among all blocks, until no beam is unfinished.
+    """
+    robots, num = heading.shape[0], offsets.shape[0]
+    res = bank.resolution[map_id]
+    cos_off, sin_off = jnp.asarray(np.cos(offsets)), jnp.asarray(np.sin(offsets))
+    rot = (jnp.cos(heading)[:, None], jnp.sin(heading)[:, None])
+    ux, uy = rotate_beams(rot, cos_off[None], sin_off[None])
+    # Everything is in cells of the padded grid; a robot's values broadcast over its beams.
+    fx0 = (start[:, 0] - bank.grid_origin[map_id, 0]) / res
+    fy0 = (start[:, 1] - bank.grid_origin[map_id, 1]) / res
+    limit = max_range / res
+    robot = _Beams(ux, uy, fx0[:, None], fy0[:, None], limit[:, None], map_id[:, None])
+    t = jnp.zeros((robots, num), jnp.float32)
+    done = jnp.zeros((robots, num), bool)
+    t, done = _march(bank, robot, t, done, schedule[0][0])
+
+    # Blocks of `block` adjacent beams: rows of [R * num / block, block]; block j belongs to
+    # robot j // (num / block).
+    block = block_size(num)
+    per_robot = num // block
+    blocks = _Beams(
+        ux.reshape(-1, block), uy.reshape(-1, block), fx0, fy0, limit, map_id, per_robot
+    )
+    sizes = phase_sizes(schedule, robots * per_robot, block)
+    t, done = t.reshape(-1, block), done.reshape(-1, block)
+    t, done = _nested_phases(bank, blocks, t, done, schedule[1:-1], sizes[1:-1])
+    t, done = _repeat_last_phase(bank, blocks, t, done, schedule[-1][0], sizes[-1])
+    return t.reshape(robots, num) * res[:, None]
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=("ux", "uy", "fx0", "fy0", "limit", "map_id"),
+    meta_fields=("per_robot",),
+)
+@dataclasses.dataclass(frozen=True)
+class _Beams:
+    """Beam geometry in cells of the padded grid. Either every field broadcasts to the beams'
+    shape (`per_robot` = 0), or ux, uy are blocks [R * per_robot, block] and the rest per
+    robot [R], block j belonging to robot j // per_robot."""
+
+    ux: jax.Array  # direction x component
+    uy: jax.Array  # direction y component
+    fx0: jax.Array  # start x, cells
+    fy0: jax.Array  # start y, cells
+    limit: jax.Array  # max range, cells
+    map_id: jax.Array  # int32 map of the bank
+    per_robot: int = 0
+
+    def take(self, index: jax.Array) -> _Beams:
+        """The blocks at rows `index` [K] (in bounds), as blocks [K, block] of the same form."""
+
+        def get(a, i):
+            return a.at[i].get(mode="promise_in_bounds")
+
+        robot = index // self.per_robot if self.per_robot else index
+        return _Beams(
+            get(self.ux, index),
+            get(self.uy, index),
+            get(self.fx0, robot),
+            get(self.fy0, robot),
+            get(self.limit, robot),
+            get(self.map_id, robot),
+            per_robot=1,
+        )
+
+    def flat(self) -> _Beams:
+        """Geometry of blocks taken by `take`, as flat beams [K * block]."""
+        block = self.ux.shape[-1]
+        return _Beams(
+            *(a.reshape(-1) for a in (self.ux, self.uy)),
+            *(jnp.repeat(a, block) for a in (self.fx0, self.fy0, self.limit, self.map_id)),
+        )
+
+
+def _nested_phases(bank, blocks: _Beams, t, done, schedule, sizes):
+    """March each phase on the first blocks (t, done [rows, block]) with an unfinished beam,
+    among those of the previous phase."""
+    if not schedule:
+        return t, done
+    rows, block = t.shape
+    (index,) = jnp.nonzero(~jnp.all(done, axis=1), size=sizes[0], fill_value=rows)
+    real = index < rows
+    pick = jnp.minimum(index, rows - 1)
+    sub = blocks.take(pick)
+    t_sub = t.at[pick].get(mode="promise_in_bounds")
+    done_sub = done.at[pick].get(mode="promise_in_bounds") | ~real[:, None]
+    t_flat, done_flat = _march(
+        bank, sub.flat(), t_sub.reshape(-1), done_sub.reshape(-1), schedule[0][0]
+    )
+    t_sub, done_sub = _nested_phases(
+        bank, sub, t_flat.reshape(-1, block), done_flat.reshape(-1, block), schedule[1:], sizes[1:]
+    )
+    return t.at[index].set(t_sub, mode="drop"), done.at[index].set(done_sub, mode="drop")
+
+
+def _repeat_last_phase(bank, blocks: _Beams, t, done, iters: int, k: int):
+    """March the first `k` blocks with an unfinished beam `iters` iterations, until none is
+    left (or `MAX_TAIL_ROUNDS` rounds)."""
+
+    def unfinished(carry):
+        t, done, rounds = carry
+        return (rounds < MAX_TAIL_ROUNDS) & ~jnp.all(done)
+
+    def one_round(carry):
+        t, done, rounds = carry
+        t, done = _nested_phases(bank, blocks, t, done, ((iters, 0.0),), (k,))
+        return t, done, rounds + 1
+
+    t, done, _ = jax.lax.while_loop(unfinished, one_round, (t, done, jnp.int32(0)))
+    return t, done
+
+
+def _march(bank: MapBank, beams: _Beams, t, done, iters: int):
+    """Advance beams (t in cells, done; any shape matching `beams`) by `iters` iterations.
 
     Each iteration takes the longest of three safe moves: the clearance jump, the exit of the
     current cell, and (along the beam's dominant axis) the end of the run of free cells in the
-    current row or column, cut where the beam leaves that row or column. Beam directions are
-    rebuilt inside the loop from the heading and the shared beam offsets, so each iteration
-    only streams the beams' distances through memory.
+    current row or column, cut where the beam leaves that row or column.
     """
     hp, wp = bank.grid_shape
-    res = bank.resolution[map_id]
-    gx0, gy0 = bank.grid_origin[map_id, 0], bank.grid_origin[map_id, 1]
     rays = bank.rays.reshape(-1)
     plane = hp * wp
-    # Work in cells of the padded grid: start (fx0, fy0), distances in cells.
-    fx0 = (start[0] - gx0) / res
-    fy0 = (start[1] - gy0) / res
-    limit = max_range / res
+    ux, uy, fx0, fy0 = beams.ux, beams.uy, beams.fx0, beams.fy0
     tiny = 1e-12
-
-    def directions():
-        return rotate_beams(rot, cos_off, sin_off)
 
     def locate(t):
         """Cell (col, row) of each beam's point at t, and its entry index in `rays`."""
-        ux, uy = directions()
         along_x = jnp.abs(ux) >= jnp.abs(uy)
         direction = jnp.where(along_x, jnp.where(ux > 0, 0, 1), jnp.where(uy > 0, 2, 3))
         # Look a hair ahead on each axis so a point on a cell boundary counts as the next cell.
         col = jnp.clip(jnp.floor(fx0 + t * ux + jnp.sign(ux) * _NUDGE), 0, wp - 1)
         row = jnp.clip(jnp.floor(fy0 + t * uy + jnp.sign(uy) * _NUDGE), 0, hp - 1)
         index = (
-            (map_id * 4 + direction) * plane + row.astype(jnp.int32) * wp + col.astype(jnp.int32)
+            (beams.map_id * 4 + direction) * plane
+            + row.astype(jnp.int32) * wp
+            + col.astype(jnp.int32)
         )
         return col, row, index
 
@@ -118,8 +284,7 @@ def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float
         # iteration): XLA:CPU would otherwise fuse its whole computation into the gather,
         # which it evaluates one element at a time rather than in vector code.
         t, done, index = carry
-        entry = rays[index].astype(jnp.int32)
-        ux, uy = directions()
+        entry = rays.at[index].get(mode="promise_in_bounds").astype(jnp.int32)
         along_x = jnp.abs(ux) >= jnp.abs(uy)
         col, row, _ = locate(t)
         clear = (entry & 0xFF).astype(jnp.float32)
@@ -131,14 +296,13 @@ def _march(bank, map_id, start, rot, cos_off, sin_off, t, done, max_range: float
         run_x = jnp.minimum(exit_x + (run - 1.0) * jnp.abs(inv_x), exit_y)
         run_y = jnp.minimum(exit_y + (run - 1.0) * jnp.abs(inv_y), exit_x)
         run_end = jnp.where(along_x, run_x, run_y)
-        t_new = jnp.minimum(jnp.maximum(t + clear - 1.0, run_end), limit)
+        t_new = jnp.minimum(jnp.maximum(t + clear - 1.0, run_end), beams.limit)
         hit = clear == 0
         t = jnp.where(done | hit, t, t_new)
-        return t, done | hit | (t >= limit), locate(t)[2]
+        return t, done | hit | (t >= beams.limit), locate(t)[2]
 
-    t0 = t / res
-    t, done, _ = jax.lax.fori_loop(0, iters, body, (t0, done, locate(t0)[2]))
-    return t * res, done
+    t, done, _ = jax.lax.fori_loop(0, iters, body, (t, done, locate(t)[2]))
+    return t, done
 
 
 def scan_bank(
