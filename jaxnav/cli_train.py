@@ -26,7 +26,7 @@ PRESETS: dict[str, dict] = {
         batch_size=256,
         buffer_size=1_000_000,
         warmup_steps=10_000,
-        total_steps=512_000,
+        total_steps=640_000,
         delayed_reward=True,
         delayed_horizon=3,
     ),
@@ -66,7 +66,8 @@ PRESETS: dict[str, dict] = {
     ),
 }
 """`default`: sized for a laptop CPU (2x256 networks, 32 robots, two updates per iteration,
-512 k transitions on the three training maps: the quick sweep's budget,
+640 k transitions on the three training maps (the quick sweep's 512 k plus a quarter: the
+10-minute budget had room, and at 512 k the training success was still climbing),
 terminal rewards spread over the last 3 transitions rather than SPEC §7's 10: chosen by
 measurement, see README "Training results");
 `smoke`: seconds, for tests and CI, on train_small only; `gpu`: one accelerator (1024 robots,
@@ -84,7 +85,7 @@ class Args:
     """Train a LiDAR navigation policy (SAC or TD3) on occupancy maps.
 
     Unset flags take the preset's value. Presets: default (laptop CPU: 2x256 networks, 32 robots,
-    two updates per iteration, terminal rewards spread over the last 3 transitions, 512k
+    two updates per iteration, terminal rewards spread over the last 3 transitions, 640k
     transitions; smaller networks than the paper's as they are faster per update on a CPU),
     smoke (seconds; tests; train_small only),
     gpu (one accelerator: 1024 robots, 16 updates of batch 1024 per iteration; not yet measured
