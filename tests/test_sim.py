@@ -180,6 +180,10 @@ def test_lidar_pooled_batch_matches_each_robot_alone() -> None:
     alone = np.stack([np.asarray(scan_bank(bank, 0, p, CFG)) for p in poses[:3]])
     np.testing.assert_allclose(together[:3], alone, atol=1e-5)
     np.testing.assert_allclose(np.asarray(batch(poses[:5])), together[:5], atol=1e-5)
+    # A batch of map banks (here the same map twice) falls back to one robot at a time.
+    banks = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), bank)
+    per_bank = jax.jit(jax.vmap(lambda b, p: scan_bank(b, 0, p, CFG)))(banks, poses[:2])
+    np.testing.assert_allclose(np.asarray(per_bank), together[:2], atol=1e-5)
 
 
 # ----------------------------------------------------------------------------- collision, motion

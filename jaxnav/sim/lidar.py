@@ -90,8 +90,12 @@ def cast_rays(
     """Distances in metres [B] from `start` [2] along `heading` + `offsets` [B] to the first
     obstacle (or `max_range`). Under `vmap` the robots' beams share each phase of `schedule`
     (module docstring); the ranges do not depend on how the robots are batched."""
-    return _pooled_caster(offsets.tobytes(), max_range, tuple(schedule))(
-        bank, map_id, start, heading
+    cast = _pooled_caster(offsets.tobytes(), max_range, tuple(schedule))
+    return cast(
+        bank,
+        jnp.asarray(map_id, jnp.int32),
+        jnp.asarray(start, jnp.float32),
+        jnp.asarray(heading, jnp.float32),
     )
 
 
@@ -103,18 +107,16 @@ def _pooled_caster(offsets_bytes: bytes, max_range: float, schedule):
     def batch(bank, map_id, start, heading):
         return cast_batch(bank, map_id, start, heading, offsets, max_range, schedule)
 
-    @jax.custom_batching.custom_vmap
-    def cast(bank, map_id, start, heading):
+    def single(bank, map_id, start, heading):
         return batch(bank, map_id[None], start[None], heading[None])[0]
+
+    cast = jax.custom_batching.custom_vmap(single)
 
     @cast.def_vmap
     def cast_vmapped(axis_size, in_batched, bank, map_id, start, heading):
         bank_batched, *robot_batched = in_batched
         if any(jax.tree_util.tree_leaves(bank_batched)):
             # A batch of map banks: march each robot on its own (plain vmap semantics).
-            def single(bk, m, s, h):
-                return batch(bk, m[None], s[None], h[None])[0]
-
             axes = jax.tree_util.tree_map(lambda b: 0 if b else None, list(in_batched))
             return jax.vmap(single, in_axes=tuple(axes))(bank, map_id, start, heading), True
         map_id, start, heading = (
