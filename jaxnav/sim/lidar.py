@@ -40,6 +40,10 @@ _MIN_PHASE_BEAMS = 32
 few repeats of the last phase."""
 
 
+_MAX_POOL = 2**31 - 1
+"""Most beams one pooled batch may hold (flat indices are int32)."""
+
+
 def beam_offsets(cfg: EnvConfig) -> np.ndarray:
     """Beam angles relative to the heading, radians, [num_beams], rightmost first."""
     half = np.deg2rad(cfg.fov_deg) / 2.0
@@ -115,8 +119,9 @@ def _pooled_caster(offsets_bytes: bytes, max_range: float, schedule):
     @cast.def_vmap
     def cast_vmapped(axis_size, in_batched, bank, map_id, start, heading):
         bank_batched, *robot_batched = in_batched
-        if any(jax.tree_util.tree_leaves(bank_batched)):
-            # A batch of map banks: march each robot on its own (plain vmap semantics).
+        if any(jax.tree_util.tree_leaves(bank_batched)) or axis_size * len(offsets) > _MAX_POOL:
+            # A batch of map banks, or more beams than int32 can index: march each robot on
+            # its own (plain vmap semantics; the same ranges).
             axes = jax.tree_util.tree_map(lambda b: 0 if b else None, list(in_batched))
             return jax.vmap(single, in_axes=tuple(axes))(bank, map_id, start, heading), True
         map_id, start, heading = (
