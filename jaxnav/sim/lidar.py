@@ -63,7 +63,7 @@ part of a phase), and neighbours tend to finish together."""
 
 
 def block_size(per_robot: int) -> int:
-    """Beams per block: `BLOCK`, or the largest divisor of `per_robot` below it."""
+    """Beams per block: the largest divisor of `per_robot` up to `BLOCK`."""
     return max(g for g in range(1, BLOCK + 1) if per_robot % g == 0)
 
 
@@ -94,7 +94,7 @@ def cast_rays(
     """Distances in metres [B] from `start` [2] along `heading` + `offsets` [B] to the first
     obstacle (or `max_range`). Under `vmap` the robots' beams share each phase of `schedule`
     (module docstring); the ranges do not depend on how the robots are batched."""
-    cast = _pooled_caster(offsets.tobytes(), max_range, tuple(schedule))
+    cast = _pooled_caster(np.asarray(offsets, np.float32).tobytes(), max_range, tuple(schedule))
     return cast(
         bank,
         jnp.asarray(map_id, jnp.int32),
@@ -196,12 +196,13 @@ class _Beams:
     per_robot: int = 0
 
     def take(self, index: jax.Array) -> _Beams:
-        """The blocks at rows `index` [K] (in bounds), as blocks [K, block] of the same form."""
+        """The blocks at rows `index` [K] (in bounds; needs `per_robot` > 0), as blocks
+        [K, block] with one robot each."""
 
         def get(a, i):
             return a.at[i].get(mode="promise_in_bounds")
 
-        robot = index // self.per_robot if self.per_robot else index
+        robot = index // self.per_robot
         return _Beams(
             get(self.ux, index),
             get(self.uy, index),
