@@ -12,6 +12,8 @@ import pytest
 
 from jaxnav.agents import AgentConfig, Transition, make_agent, td_target
 from jaxnav.agents.networks import (
+    Critic,
+    DoubleCritic,
     gaussian_log_prob,
     log_det_jacobian,
     normalise_action,
@@ -184,6 +186,19 @@ def test_sac_density_integrates_to_one_and_matches_histogram():
     hist = hist / samples.shape[0]
     coarse = np.asarray(dens).reshape(m, n // m, m, n // m).sum(axis=(1, 3)) * cell
     np.testing.assert_allclose(hist, coarse, atol=3e-3)
+
+
+def test_double_critic_is_independent_critics_on_a_stacked_axis():
+    """Critic i of the stacked pair is a lone `Critic` with the slice i of the parameters."""
+    batch = make_batch(jax.random.PRNGKey(3))
+    u = normalise_action(batch.action, V_MAX, W_MAX)
+    params = DoubleCritic(HIDDEN).init(jax.random.PRNGKey(4), batch.obs, u)
+    q = DoubleCritic(HIDDEN).apply(params, batch.obs, u)
+    assert q.shape == (2, BATCH)
+    for i in range(2):
+        lone = {"params": jax.tree.map(lambda leaf: leaf[i], params["params"]["critics"])}
+        np.testing.assert_allclose(q[i], Critic(HIDDEN).apply(lone, batch.obs, u), atol=1e-6)
+    assert float(jnp.abs(q[0] - q[1]).max()) > 1e-3  # independently initialised
 
 
 def test_td_target_does_not_bootstrap_terminals():

@@ -149,13 +149,23 @@ class DoubleCritic(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array, u: jax.Array) -> jax.Array:
-        """obs [B, obs_dim], u [B, 2] normalised -> Q [num_critics, B]."""
+        """obs [B, obs_dim], u [B, 2] normalised -> Q [num_critics, B].
+
+        The inputs are broadcast to [num_critics, B, ...] before the vmap, so every layer is
+        one batched product with the critic axis first. Mapping over unbatched inputs instead
+        lets XLA merge the critics' first layers into one [B, 2 * width] product whose output
+        it must then transpose to [2, B, width] (forward and backward): measured 8 % slower
+        for the whole SAC update at batch 256 on the CPU.
+        """
+        n = self.num_critics
         stacked = nn.vmap(
             Critic,
             variable_axes={"params": 0},
             split_rngs={"params": True},
-            in_axes=None,
+            in_axes=0,
             out_axes=0,
-            axis_size=self.num_critics,
+            axis_size=n,
         )
-        return stacked(self.hidden, name="critics")(obs, u)
+        return stacked(self.hidden, name="critics")(
+            jnp.broadcast_to(obs, (n, *obs.shape)), jnp.broadcast_to(u, (n, *u.shape))
+        )
