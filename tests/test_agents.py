@@ -196,7 +196,7 @@ def test_double_critic_is_independent_critics_on_a_stacked_axis():
     q = DoubleCritic(HIDDEN).apply(params, batch.obs, u)
     assert q.shape == (2, BATCH)
     for i in range(2):
-        lone = {"params": jax.tree.map(lambda leaf: leaf[i], params["params"]["critics"])}
+        lone = {"params": jax.tree.map(lambda leaf, i=i: leaf[i], params["params"]["critics"])}
         np.testing.assert_allclose(q[i], Critic(HIDDEN).apply(lone, batch.obs, u), atol=1e-6)
     assert float(jnp.abs(q[0] - q[1]).max()) > 1e-3  # independently initialised
 

@@ -154,8 +154,9 @@ class DoubleCritic(nn.Module):
         The inputs are broadcast to [num_critics, B, ...] before the vmap, so every layer is
         one batched product with the critic axis first. Mapping over unbatched inputs instead
         lets XLA merge the critics' first layers into one [B, 2 * width] product whose output
-        it must then transpose to [2, B, width] (forward and backward): measured 8 % slower
-        for the whole SAC update at batch 256 on the CPU.
+        it must then transpose to [2, B, width] (forward and backward). Without those
+        transposes the whole SAC update ran 1-8 % faster at batch 256 and 0-2.5 % at 1024 in
+        five same-process comparisons on a 2-core CPU (BENCHMARKS.md, `learner`, 2026-12-18).
         """
         n = self.num_critics
         stacked = nn.vmap(
