@@ -20,7 +20,9 @@ SHA-256, so truncated or bit-flipped arrays, manifest or metadata are caught (da
 either fails to read or changes nothing restored); a step that fails to read or verify is named in
 a warning (and in `skipped`) and the previous step is tried. A step written by a newer manifest
 format raises CheckpointError. `restore(prefix=...)` (readers) reads and verifies one part of the
-runner only, such as the actor for an evaluation.
+runner only; `restore_actor` uses it to read a run's actor parameters alone (what eval.py
+evaluates): orbax reads just those arrays, so neither the replay buffer nor the optimiser state
+is read, and the template comes from the agent's `init` shapes, not from the training program.
 
 Fault injection (for crash tests): the environment variable `JAXNAV_FAULT` holds comma-separated
 `point:step` entries; at a named point of the run with that step, `fault_point` prints a line to
@@ -31,6 +33,10 @@ nothing is renamed into place yet) and `pause-after-chunk:<iteration>` (train.py
 chunk ending at that iteration is logged and, when due, checkpointed; a SIGINT/SIGTERM ends that
 pause early). Unset, it costs nothing.
 
+A full disk: a save that fails because the disk (or the process's file-size limit) ran out
+removes that step's unfinished files, leaves the earlier steps as they were and raises
+DiskFullError (a CheckpointError) naming the step and the reason.
+
 Light checkpoints (`save(..., light=True)`) leave the replay buffer out (manifest marks every
 `replay.*` field `stored: false`, shapes still recorded); `restore` then gives a zeroed, empty
 buffer (ptr = size = 0) of the template's shape, so a resumed run continues, but not exactly.
@@ -39,6 +45,7 @@ buffer (ptr = size = 0) of the template's shape, so a resumed run continues, but
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import json
 import logging
@@ -65,10 +72,49 @@ TMP_MARKER = ".orbax-checkpoint-tmp"
 """In the name of orbax's folder for a step being written."""
 BUFFER_FIELD = "replay"
 """Runner attribute that light checkpoints leave out."""
+ACTOR_FIELD = "agent.actor_params"
+"""Field prefix of the actor's parameters in the `state` item (what `restore_actor` reads)."""
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable, corrupt or does not fit the template."""
+
+
+class DiskFullError(CheckpointError):
+    """A checkpoint could not be written: the disk or the file-size limit ran out. The step's
+    unfinished files are removed; earlier steps are untouched."""
+
+    def __init__(self, path: Path, reason: str):
+        super().__init__(
+            f"{path}: out of disk space ({reason}); its unfinished files are removed, the "
+            "earlier checkpoints are kept"
+        )
+        self.path = path
+        """The step that could not be written."""
+        self.reason = reason
+        """The system's words for it (`No space left on device`, `File too large`, ...)."""
+
+
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+"""errno values of a write that ran out of room: no space left, past the file-size limit
+(RLIMIT_FSIZE), over the disk quota."""
+
+
+def disk_full_reason(exc: BaseException | None) -> str | None:
+    """The system's words (`No space left on device`, ...) when `exc`, or an exception it was
+    raised from, is a write that ran out of room (`DISK_FULL_ERRNOS`; an OSError, or the text of
+    an orbax/tensorstore error carrying the code); None otherwise."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS:
+            return os.strerror(exc.errno)
+        text = str(exc)
+        for code in DISK_FULL_ERRNOS:
+            if f"os_error_code='{code}'" in text or os.strerror(code) in text:
+                return os.strerror(code)
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def _name(path: tuple) -> str:
@@ -201,6 +247,10 @@ class Checkpointer:
         self._partial: ocp.CheckpointManager | None = None
         self.skipped: list[str] = []
         """`path: reason` of each step the last `restore` passed over as unusable."""
+        self.restored_step: int | None = None
+        """The step the last successful `restore` read (None before one)."""
+        self._failed: list[int] = []
+        """Steps whose save ran out of disk space (their tmp folders are removed)."""
         if not read_only:
             self._remove_unfinished_writes()
         options = ocp.CheckpointManagerOptions(
@@ -248,6 +298,12 @@ class Checkpointer:
             )
             shutil.rmtree(leftover, ignore_errors=True)
 
+    def _remove_failed_writes(self) -> None:
+        """Delete the tmp folders of the saves that ran out of disk space."""
+        for step in self._failed:
+            for unfinished in self.directory.glob(f"{step}{TMP_MARKER}*"):
+                shutil.rmtree(unfinished, ignore_errors=True)
+
     def path(self, step: int) -> Path:
         """Folder of one step."""
         return self.directory / str(step)
@@ -265,7 +321,8 @@ class Checkpointer:
         """Write `runner` and JSON `metadata` as `step` and wait until it is on disk.
 
         Steps >= `step` already there (a resumed run rewriting its own future) are deleted first;
-        earlier steps are untouched. `light=True` leaves the replay buffer out.
+        earlier steps are untouched. `light=True` leaves the replay buffer out. DiskFullError
+        when the disk or the file-size limit runs out (the step's unfinished files are removed).
         """
         try:
             metadata = json.loads(json.dumps(metadata))
@@ -299,9 +356,23 @@ class Checkpointer:
         if fault_armed("pause-in-checkpoint-write", step):
             items["fault_pause"] = _PauseSave(step)  # last: see _PauseHandler
         args = ocp.args.Composite(**items)
-        if not self._manager.save(step, args=args):
+        try:
+            saved = self._manager.save(step, args=args)
+            if saved:
+                self._manager.wait_until_finished()
+        except Exception as e:  # orbax/tensorstore raise many kinds for a failed write
+            reason = disk_full_reason(e)
+            if reason is None:
+                raise
+            try:  # let orbax's writer threads end before the step's files are removed
+                self._manager.wait_until_finished()
+            except Exception:  # noqa: BLE001 - they fail the same way
+                pass
+            self._failed.append(step)
+            self._remove_failed_writes()  # give the space back
+            raise DiskFullError(self.path(step), reason) from e
+        if not saved:
             raise CheckpointError(f"{self.path(step)}: orbax declined to save step {step}")
-        self._manager.wait_until_finished()
 
     def restore(
         self, step: int | None = None, *, like: T, prefix: str | None = None
@@ -329,7 +400,7 @@ class Checkpointer:
         self.skipped = []
         for s in candidates:
             try:
-                return self._restore_step(s, like, prefix)
+                out = self._restore_step(s, like, prefix)
             except _Corrupt as e:
                 where, reason = e.args
                 problems.append(f"{where}: {reason}")
@@ -338,6 +409,9 @@ class Checkpointer:
                     log.warning(
                         "checkpoint %s is unusable (%s); trying an earlier one", where, reason
                     )
+                continue
+            self.restored_step = s
+            return out
         raise CheckpointError("no usable checkpoint: " + "; ".join(problems))
 
     def _restore_step(self, step: int, like: T, prefix: str | None = None) -> tuple[T, dict]:
@@ -435,15 +509,51 @@ class Checkpointer:
 
     def close(self) -> None:
         """Finish pending work and release the managers."""
-        self._manager.close()
-        if self._partial is not None:
-            self._partial.close()
+        try:
+            self._manager.close()
+            if self._partial is not None:
+                self._partial.close()
+        finally:
+            self._remove_failed_writes()  # a writer thread may have outlived the failed save
 
     def __enter__(self) -> Checkpointer:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+@dataclasses.dataclass(frozen=True)
+class RestoredActor:
+    """What `restore_actor` read: the actor's parameters and where they came from."""
+
+    params: Any
+    """The actor's flax variables, on the structure of the template."""
+    metadata: dict
+    """The step's JSON metadata (iteration, env_steps, ...)."""
+    step: int
+    """The step read."""
+    skipped: list[str]
+    """`path: reason` of each newer step passed over as unusable (only without `step`)."""
+
+
+def restore_actor(directory: str | Path, step: int | None, like: T) -> RestoredActor:
+    """The actor parameters of checkpoint `step` (None: the newest usable one) under
+    `directory`, read-only, with nothing else of the runner read or verified.
+
+    `like` is the actor's template, e.g. `jax.eval_shape` of the agent's `init` for the run's
+    configs, `.actor_params`; only the `agent.actor_params.*` arrays of the step are read
+    (orbax's partial restore), checked against the template's shapes and dtypes and against
+    their recorded SHA-256. The replay buffer and the optimiser state stay on disk, so the
+    cost does not grow with the buffer. CheckpointError names the folder or step when there
+    is no such step, the files do not fit the template, or no step is usable.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise CheckpointError(f"{directory.absolute()}: no such checkpoint folder")
+    with Checkpointer(directory, read_only=True) as ckpt:
+        params, metadata = ckpt.restore(step, like=like, prefix=ACTOR_FIELD)
+        return RestoredActor(params, metadata, int(ckpt.restored_step), list(ckpt.skipped))
 
 
 def _put(x: np.ndarray, sharding: Any) -> jax.Array:

@@ -69,7 +69,7 @@ class NavEnv:
                 "build the bank with the same radius as the EnvConfig"
             )
         self.knowledge = make_knowledge_grid(bank, cfg)
-        self.reward_fn = get_reward(cfg.reward, **dict(cfg.reward_constants))
+        self.reward_fn = get_reward(cfg.reward, env=cfg, **cfg.reward_constants.overrides())
 
     @property
     def obs_dim(self) -> int:
@@ -91,7 +91,7 @@ class NavEnv:
 
     # ------------------------------------------------------------------ observation
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
-        """The 61-value observation of SPEC §4 for a state (uses its stored scan)."""
+        """The 61-value observation of §4 of docs/paper.md for a state (uses its stored scan)."""
         return self._observe(state.pose, state.goal, state.velocity, state.lidar_min, params)
 
     def _observe(self, pose, goal, velocity, lidar_min, params) -> jax.Array:
@@ -191,9 +191,18 @@ class NavEnv:
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """Advance one control step with auto-reset.
 
-        Returns (obs, state, reward, terminated, truncated, info); obs is the next episode's
-        first observation for robots that finished; `info["final_obs"]` is the observation
-        before that reset.
+        Returns (obs, state, reward, terminated, truncated, info); for a robot that finished,
+        obs and state are the next episode's first ones. `info` holds (shapes per robot):
+
+        - `success`, `collision`, `timeout`: [] bool, how this step ended the episode (if it did);
+        - `gain`: [] float32, cells newly known at this step, G (0 on a terminal step);
+        - `distance`: [] float32 metres from the pose after the move to the goal;
+        - `final_obs`: [obs_dim] float32, the observation after the move, before any reset
+          (its LiDAR part: see `EnvConfig.exact_final_obs`);
+        - `final_pose`: [3] float32 (x m, y m, theta rad) world pose after the move, before any
+          reset (equal to `state.pose` where the episode goes on);
+        - `episode_length`: [] int32 steps of the episode including this one;
+        - `map_id`: [] int32 map the step was taken on.
         """
         cfg = self.cfg
         k_reset, k_scan, k_final = jax.random.split(key, 3)
@@ -249,6 +258,7 @@ class NavEnv:
             "gain": inputs.gain,
             "distance": dist,
             "final_obs": final_obs,
+            "final_pose": pose,
             "episode_length": steps,
             "map_id": state.map_id,
         }

@@ -1,4 +1,4 @@
-"""SPEC §8 evaluation: fixed start/goal pairs, keyed trials, exact binomial intervals.
+"""§8 evaluation: fixed start/goal pairs, keyed trials, exact binomial intervals.
 
 Per map, trial ``t`` (0-based) uses pair ``t mod P`` and its own key
 ``k_t = jax.random.fold_in(jax.random.PRNGKey(seed), t)``, split as
@@ -20,8 +20,8 @@ are frozen at its first done and what follows the env's auto-reset is ignored.
 Definitions of the per-trial quantities:
 
 - path length: sum over the trial's steps of |Δxy| between consecutive *pre-reset* poses, the last
-  step included (its terminal pose is recomputed with `NavEnv.integrate` from the state and the
-  action, exactly as `NavEnv.step` moves, because the env returns the post-reset state).
+  step included (the env returns the post-reset state, so each step's pose after the move is
+  read from `info["final_pose"]`).
 - stuck: a timeout whose robot stayed within `STUCK_RADIUS` (2 m) of one point over its last
   `STUCK_STEPS` (200) steps, i.e. the smallest circle enclosing the positions before and after each
   of those steps (the last 201 positions p_{n-200}..p_n of p_0 = start .. p_n = terminal; all of
@@ -279,10 +279,6 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
                 )
             return jax.vmap(env.step, in_axes=(0, 0, 0, None))(step_keys, state, action, params)
 
-        def terminal_pose(state, action):
-            """Pose after the move, before any auto-reset (as NavEnv.step integrates it)."""
-            return env.integrate(state, action, params)[0]
-
         def cond(c):
             return (c["i"] < max_steps) & jnp.any(c["outcome"] == 0)
 
@@ -294,17 +290,14 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
             )
             action = jnp.asarray(raw, jnp.float32).reshape(n, 2)
             step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_run, i)
-            pre = jax.vmap(terminal_pose)(c["state"], action)[:, :2]
             obs, state, _, _, _, info = step_all(step_keys, c["state"], action)
+            pre = info["final_pose"][:, :2]  # after the move, before any auto-reset
             code = jnp.where(
                 info["success"],
                 1,
                 jnp.where(info["collision"], 2, jnp.where(info["timeout"], 3, 0)),
             ).astype(jnp.int8)
             seg = jnp.linalg.norm(pre - c["xy"], axis=1)
-            ended = info["success"] | info["collision"] | info["timeout"]
-            # Safeguard: where the env did not reset, its pose must equal the recomputed one.
-            gap = jnp.where(running & ~ended, jnp.max(jnp.abs(pre - state.pose[:, :2]), 1), 0.0)
             slot = (i + 1) % ring_len
             old = c["ring"][:, slot]
             held = jnp.where(running[:r, None], pre[:r], c["paths"][:, i])
@@ -318,7 +311,6 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
                 xy=jnp.where(running[:, None], pre, c["xy"]),
                 ring=c["ring"].at[:, slot].set(jnp.where(running[:, None], pre, old)),
                 paths=c["paths"].at[:, i + 1].set(held),
-                gap=jnp.maximum(c["gap"], jnp.max(gap)),
             )
 
         init = dict(
@@ -331,7 +323,6 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
             xy=xy0,
             ring=jnp.broadcast_to(xy0[:, None], (n, ring_len, 2)),
             paths=jnp.zeros((r, max_steps + 1, 2), jnp.float32).at[:, 0].set(xy0[:r]),
-            gap=jnp.zeros((), jnp.float32),
         )
         final = jax.lax.while_loop(cond, body, init)
         return {
@@ -342,7 +333,6 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
             "paths": final["paths"],
             "start": state.pose,
             "goal": state.goal,
-            "pose_gap": final["gap"],
         }
 
     return jax.jit(rollout)
@@ -358,7 +348,6 @@ def _gather_chunks(parts: list[dict], order: np.ndarray, trials: int, recorded: 
     # Each chunk recorded its first rows and the recorded trials lead `order`, so the first
     # `recorded` rows of all chunks' paths are theirs, in order.
     out["paths"] = np.concatenate([np.asarray(p["paths"]) for p in parts])[:recorded]
-    out["pose_gap"] = max(float(p["pose_gap"]) for p in parts)
     return out
 
 
@@ -419,11 +408,6 @@ def run_trials(
             )
         )
     out = _gather_chunks(parts, order, trials, recorded)
-    if float(out["pose_gap"]) > 1e-4:
-        raise RuntimeError(
-            f"recomputed pre-reset poses differ from NavEnv.step's by {float(out['pose_gap'])} m; "
-            "update evaluation.make_rollout's terminal_pose to the env's motion model"
-        )
     outcome = np.asarray(out["outcome"], np.int8)
     if (outcome == 0).any():
         raise RuntimeError("some trials did not finish within cfg.max_steps (env timeout differs?)")
@@ -509,7 +493,7 @@ def evaluate_policy(
     pairs: Sequence[Any | None] | None = None,
     record_paths: int = 0,
 ) -> dict[str, EvalRecord]:
-    """Evaluate a deterministic policy on each map by the SPEC §8 protocol: {stem: EvalRecord}.
+    """Evaluate a deterministic policy on each map by the §8 protocol: {stem: EvalRecord}.
 
     `pairs` gives per map a [P, 2, 2] array or None (None: `pairs_for`: the map's
     `STEM.pairs.yaml`, else 15 pairs drawn from the fixed `DEFAULT_PAIRS_SEED`; `seed` only keys

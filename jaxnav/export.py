@@ -10,18 +10,18 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
-from jaxnav.agents.base import AgentConfig, Params
-from jaxnav.config import EnvConfig
+from jaxnav.config import AgentConfig, EnvConfig
 from jaxnav.fileio import atomic_write
 from jaxnav.policy_numpy import FORMAT_VERSION, METADATA_KEYS, beam_angles, layer_keys
 from jaxnav.policy_numpy import weights_checksum as _weights_checksum
+from jaxnav.types import Params
 
 HEADS = {"sac": "mean", "td3": "out"}
 """The actor head exported per algorithm (SAC's `log_std` head is not: the policy is greedy)."""
@@ -116,7 +116,7 @@ def export_arrays(
         raise ValueError(f"actor head has {layers[-1][0].shape[1]} outputs, expected 2")
     f64 = lambda x: np.asarray(x, np.float64)
     i64 = lambda x: np.asarray(x, np.int64)
-    v_max, w_max, rng = float(agent_cfg.v_max), float(agent_cfg.w_max), float(env_cfg.max_range)
+    v_max, w_max, rng = float(env_cfg.v_max), float(env_cfg.w_max), float(env_cfg.max_range)
     arrays: dict[str, np.ndarray] = {}
     for i, (kernel, bias) in enumerate(layers):
         k_key, b_key = layer_keys(i)
@@ -129,7 +129,7 @@ def export_arrays(
         v_max=f64(v_max),
         w_max=f64(w_max),
         obs_max_range=f64(rng),
-        obs_head_divisors=f64([rng, math.pi, env_cfg.v_max, env_cfg.w_max]),
+        obs_head_divisors=f64([rng, math.pi, v_max, w_max]),
         action_low=f64([0.0, -w_max]),
         action_high=f64([v_max, w_max]),
         num_beams=i64(env_cfg.num_beams),
@@ -158,12 +158,76 @@ def export_actor(
 ) -> Path:
     """Write `actor.npz` (weights + metadata arrays) atomically; returns the file's path.
 
-    `path` is the file, or an existing directory (then `path / "actor.npz"`). Action bounds come
-    from `agent_cfg` (what `Agent.policy` produces), observation scaling and beam layout from
-    `env_cfg`. `extra_metadata` adds plain numeric/text arrays under their own names.
+    `path` is the file, or an existing directory (then `path / "actor.npz"`). The algorithm and
+    layer widths come from `agent_cfg`; the action bounds (those `Agent.policy` was built with),
+    observation scaling and beam layout from `env_cfg`. `extra_metadata` adds plain numeric/text
+    arrays under their own names.
     """
     arrays = export_arrays(actor_params, agent_cfg, env_cfg, extra_metadata)
     path = Path(path)
     if path.is_dir():
         path = path / "actor.npz"
     return atomic_write(path, lambda f: np.savez(f, allow_pickle=False, **arrays), binary=True)
+
+
+def layers_params(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> dict:
+    """Dense layers (kernel [in, out], bias [out]; hidden ones, then the 2-output head) as the
+    flax variables of `jaxnav.agents.networks.DeterministicActor`."""
+    import jax.numpy as jnp
+
+    dense = lambda k, b: {
+        "kernel": jnp.asarray(k, jnp.float32),
+        "bias": jnp.asarray(b, jnp.float32),
+    }
+    torso = {f"hidden_{i}": dense(k, b) for i, (k, b) in enumerate(layers[:-1])}
+    return {"params": {"torso": torso, "out": dense(*layers[-1])}}
+
+
+def layers_policy(hidden: Sequence[int], v_max: float, w_max: float) -> Callable:
+    """`policy(params, obs [B, obs_dim]) -> actions [B, 2]` for `layers_params` weights.
+
+    The one forward pass behind both sources: the agents' actor network followed by the squash
+    v = v_max sigmoid(z0), omega = w_max tanh(z1), i.e. `Agent.policy` of TD3 and, on the
+    exported mean head, of SAC (what `NumpyPolicy` computes in NumPy).
+    """
+    from jaxnav.agents.networks import DeterministicActor, squash
+
+    net = DeterministicActor(tuple(int(h) for h in hidden))
+
+    def policy(params, obs):
+        return squash(net.apply(params, obs), v_max, w_max)
+
+    return policy
+
+
+def exported_env_config(policy: Any, max_steps: int) -> EnvConfig:
+    """The simulator an exported actor (a `NumpyPolicy`) was trained for, from its metadata:
+    action bounds, LiDAR range and beam layout, goal radius and control period; the other
+    fields are EnvConfig's defaults. ValueError naming the field when the metadata gives an
+    invalid simulator or one whose observation scaling or beam spread differs from the file's."""
+    spec, meta = policy.spec, policy.metadata
+    layout = dict(
+        v_max=spec.v_max,
+        w_max=spec.w_max,
+        max_range=spec.max_range,
+        num_beams=spec.num_beams,
+        beam_group=spec.beam_group,
+        fov_deg=float(meta["fov_deg"]),
+    )
+    for key in ("goal_radius", "control_dt"):
+        if key in meta and np.asarray(meta[key]).shape == ():
+            layout[key] = float(meta[key])
+    try:
+        cfg = EnvConfig(max_steps=max_steps, **layout)
+    except ValueError as err:
+        raise ValueError(f"metadata gives an invalid simulator: {err}") from err
+    want = np.array([cfg.max_range, math.pi, cfg.v_max, cfg.w_max])
+    if not np.allclose(spec.head_divisors, want, rtol=1e-6):
+        raise ValueError(
+            f"obs_head_divisors {spec.head_divisors.tolist()} differ from the simulator's "
+            f"observation scaling {want.tolist()}"
+        )
+    if not np.allclose(spec.beam_angles, beam_angles(cfg.num_beams, cfg.fov_deg), atol=1e-6):
+        raise ValueError("beam_angles_rad are not the simulator's even spread")
+    return cfg
+

@@ -1,4 +1,4 @@
-"""Crash-safe file replacement shared by train.py, eval.py and the actor export."""
+"""Crash-safe file replacement shared by the run folder, eval.py and the actor export."""
 
 from __future__ import annotations
 
@@ -33,3 +33,15 @@ def atomic_write(path: str | Path, write: Callable[[IO[Any]], None], binary: boo
             os.unlink(tmp)
         raise
     return path
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Replace `path` with `text` so that a crash leaves either the old or the new file."""
+    return atomic_write(path, lambda f: f.write(text))
+
+
+def write_json_atomic(path: str | Path, doc: Any) -> Path:
+    """Write `doc` as indented JSON to `path` atomically."""
+    import json
+
+    return write_text_atomic(path, json.dumps(doc, indent=2) + "\n")

@@ -18,7 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxnav.config import EnvConfig
 from jaxnav.maps import Map, MapError, clearance, free_regions, load_map, square_clearance
+
+_ENV = EnvConfig()
+"""Where the robot and spawn defaults of a bank come from (the env config's defaults)."""
 
 MAX_SPAWN_CANDIDATES = 16384
 """At most this many spawn cells are kept per map (a fixed-seed subset of the valid ones)."""
@@ -59,9 +63,9 @@ class MapBank:
     def from_maps(
         cls,
         maps: Sequence[Map | str | Path],
-        radius: float = 0.175,
-        spawn_margin: float = 0.1,
-        min_goal_distance: float = 1.0,
+        radius: float = _ENV.radius,
+        spawn_margin: float = _ENV.spawn_margin,
+        min_goal_distance: float = _ENV.min_goal_distance,
         pad: int | None = None,
         seed: int = 0,
     ) -> MapBank:
@@ -189,7 +193,7 @@ def _spawn_candidates(
     return xy, first[region].astype(np.int32), counts[region].astype(np.int32)
 
 
-def as_bank(maps, radius: float = 0.175, **kwargs) -> MapBank:
+def as_bank(maps, radius: float = _ENV.radius, **kwargs) -> MapBank:
     """A MapBank from a MapBank, one Map/path, or a sequence of them."""
     if isinstance(maps, MapBank):
         return maps

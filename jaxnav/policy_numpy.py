@@ -1,8 +1,10 @@
 """NumPy-only deterministic actor loaded from `actor.npz` (for robots without JAX).
 
-This module imports nothing but NumPy and the standard library (not even the rest of `jaxnav`),
-so it can be copied to a robot as a single file. `jaxnav.export.export_actor` writes the file;
-this module owns its format (the key names and `FORMAT_VERSION`).
+This module imports nothing but NumPy, the standard library and `jaxnav.config` (which imports no
+JAX either; the simulator's defaults below are its `EnvConfig` field defaults), so it runs on a
+robot without JAX: copy `jaxnav/__init__.py` (its imports are lazy), `jaxnav/config.py` and this
+file. `jaxnav.export.export_actor` writes the file; this module owns its format (the key names and
+`FORMAT_VERSION`).
 
 File format (`np.savez`, plain arrays only, read with `allow_pickle=False`):
 - `layer{i}_kernel` [in, out] float32 and `layer{i}_bias` [out] float32: the dense ReLU layers
@@ -33,23 +35,29 @@ from typing import Any
 
 import numpy as np
 
+from jaxnav.config import ALGOS, EnvConfig
+
 FORMAT_VERSION = 1
 """Version of the `actor.npz` layout written by `jaxnav.export` and read here."""
 
-ALGOS = ("sac", "td3")
 
-DEFAULT_NUM_BEAMS = 684
-"""Beams per simulated scan (SPEC §3; mirrors `EnvConfig.num_beams`)."""
-DEFAULT_FOV_DEG = 270.0
-"""Simulated field of view in degrees (mirrors `EnvConfig.fov_deg`)."""
-DEFAULT_MAX_RANGE = 20.0
-"""Simulated LiDAR range in metres (mirrors `EnvConfig.max_range`)."""
-DEFAULT_BEAM_GROUP = 12
-"""Beams per observation minimum (mirrors `EnvConfig.beam_group`)."""
-DEFAULT_V_MAX = 0.5
-"""Largest linear velocity in m/s (mirrors `EnvConfig.v_max`)."""
-DEFAULT_W_MAX = 1.0
-"""Largest angular velocity magnitude in rad/s (mirrors `EnvConfig.w_max`)."""
+def _env_default(name: str) -> Any:
+    """The default of `EnvConfig` field `name`."""
+    return EnvConfig.__dataclass_fields__[name].default
+
+
+DEFAULT_NUM_BEAMS: int = _env_default("num_beams")
+"""Beams per simulated scan (§3; `EnvConfig.num_beams`'s default)."""
+DEFAULT_FOV_DEG: float = _env_default("fov_deg")
+"""Simulated field of view in degrees (`EnvConfig.fov_deg`'s default)."""
+DEFAULT_MAX_RANGE: float = _env_default("max_range")
+"""Simulated LiDAR range in metres (`EnvConfig.max_range`'s default)."""
+DEFAULT_BEAM_GROUP: int = _env_default("beam_group")
+"""Beams per observation minimum (`EnvConfig.beam_group`'s default)."""
+DEFAULT_V_MAX: float = _env_default("v_max")
+"""Largest linear velocity in m/s (`EnvConfig.v_max`'s default)."""
+DEFAULT_W_MAX: float = _env_default("w_max")
+"""Largest angular velocity magnitude in rad/s (`EnvConfig.w_max`'s default)."""
 
 DEFAULT_MAX_FILE_BYTES = 1 << 30
 """`NumpyPolicy.load` refuses archives whose members declare more bytes than this."""

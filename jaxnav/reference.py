@@ -1,4 +1,5 @@
-"""Independent NumPy references of the simulator (SPEC §2-§6): a plain-loop oracle for the tests and
+"""Independent NumPy references of the simulator (docs/paper.md §2-§6): a plain-loop oracle for the
+tests and
 a vectorised `RefVecEnv` that serves as the benchmark baseline.
 
 Both follow the same exact semantics (closed cell squares, everything outside the image occupied,
@@ -22,7 +23,7 @@ from jaxnav.config import EnvConfig
 from jaxnav.maps import Map
 
 OURS_SUCCESS = 100.0
-"""`ours` reward on success (SPEC §6)."""
+"""`ours` reward on success (docs/paper.md §6)."""
 OURS_COLLISION = -200.0
 """`ours` reward on collision."""
 OURS_TIMEOUT = -200.0

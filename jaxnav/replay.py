@@ -1,4 +1,4 @@
-"""Device replay buffer: one ring per robot, all rings written in lockstep (SPEC §7).
+"""Device replay buffer: one ring per robot, all rings written in lockstep (§7).
 
 Layout: every array is [num_envs, capacity_per_env, ...]; `replay_add` writes one transition per
 robot at the shared write pointer, so total capacity is num_envs * capacity_per_env. All functions
@@ -18,7 +18,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from jaxnav.agents.base import Transition
+from jaxnav.types import Transition
 
 OBS_SCALE = 32767.0
 """int16 fixed-point scale: stored q = round(x * OBS_SCALE) for x in [-1, 1]."""

@@ -1,4 +1,4 @@
-"""Reward strategies (SPEC §6, Table 2 of Miranda et al.), looked up by name.
+"""Reward strategies (§6 of docs/paper.md, Table 2 of Miranda et al.), looked up by name.
 
 Every strategy maps one step's `RewardInputs` to a float32 reward with pure `jnp` code (no Python
 branching on traced values), so it jits and vmaps; fields may also carry leading batch dimensions.
@@ -25,8 +25,8 @@ Sources:
   metres.
 - `hu`: Hu et al., Voronoi-based multi-robot exploration with DDPG (cited as hu2020voronoi);
   r_a = 40 and r_cp = r_cpo = r_av = r_lv = -1 from Table 2 of Miranda et al.; the penalty
-  conditions from the authors' code (SPEC §6 calls this the weakest-sourced strategy);
-  r_sc = mean(l̂₅₇) - 1 ∈ [-1, 0]; c_d = 40 per metre is SPEC §6's [choice].
+  conditions from the authors' code (the weakest-sourced strategy, see §6);
+  r_sc = mean(l̂₅₇) - 1 ∈ [-1, 0]; c_d = 40 per metre is our choice (§6).
 - `grando`: Grando et al., DDPG mapless navigation of a hybrid aerial-underwater vehicle (cited as
   grando2021deep): sparse, +100 arrival, -10 collision, 0 otherwise.
 
@@ -34,6 +34,8 @@ Precedence when several flags are set: collision, then success, then timeout, th
 paper's equation lists success first; the simulator never sets both, so only the order of the
 definition differs). Every strategy names its arrival and collision values `r_arrive` and
 `r_collision` (the papers' r_a, and r_c or hu's r_cp); `ours` adds `r_timeout` (r_t).
+Quantities of the robot and sensor that a strategy uses (`radius`, `v_max`, `max_range`) are not
+constants of the reward: they come from the `EnvConfig` passed to `get_reward` (`env_fields`).
 "Truncation" means the timeout step is not terminal (the learner bootstraps) and pays the
 "otherwise" reward; each strategy carries this as `timeout_is_terminal`. Users add their own with
 `register_reward`.
@@ -143,6 +145,7 @@ class _Entry:
     fn: RewardFn
     timeout_is_terminal: bool
     constants: Mapping[str, Any]
+    env_fields: tuple[str, ...] = ()
 
 
 _REGISTRY: dict[str, _Entry] = {}
@@ -180,9 +183,14 @@ def register_reward(
     *,
     timeout_is_terminal: bool,
     constants: Mapping[str, Any] | None = None,
+    env_fields: tuple[str, ...] = (),
     overwrite: bool = False,
 ) -> RewardStrategy:
-    """Register `fn(inputs, constants) -> reward` as `name`; returns it with default constants."""
+    """Register `fn(inputs, constants) -> reward` as `name`; returns it with default constants.
+
+    `env_fields`: names of `EnvConfig` fields (e.g. `radius`, `v_max`, `max_range`) that `fn`
+    reads from its constants mapping; `get_reward` fills them from the env config.
+    """
     if not isinstance(name, str) or not name:
         raise ValueError(f"reward name must be a non-empty string, got {name!r}")
     if not callable(fn):
@@ -194,7 +202,18 @@ def register_reward(
     for key in constants or {}:
         if not isinstance(key, str):
             raise ValueError(f"reward {name!r}: constant names must be strings, got {key!r}")
-    _REGISTRY[name] = _Entry(fn, bool(timeout_is_terminal), _freeze(constants))
+    from jaxnav.config import EnvConfig
+
+    env_names = {f.name for f in dataclasses.fields(EnvConfig)}
+    for key in env_fields:
+        if key not in env_names or key in (constants or {}):
+            raise ValueError(
+                f"reward {name!r}: env field {key!r} must be an EnvConfig field and not also a "
+                "constant"
+            )
+    _REGISTRY[name] = _Entry(
+        fn, bool(timeout_is_terminal), _freeze(constants), tuple(env_fields)
+    )
     return get_reward(name)
 
 
@@ -203,19 +222,34 @@ def available_rewards() -> tuple[str, ...]:
     return tuple(_REGISTRY)
 
 
-def get_reward(name: str, **constants: Any) -> RewardStrategy:
-    """The strategy registered as `name`, with some of its constants overridden."""
+def get_reward(name: str, env: Any = None, **constants: Any) -> RewardStrategy:
+    """The strategy registered as `name`, with some of its constants overridden.
+
+    `env`: the `EnvConfig` whose robot and sensor quantities (the strategy's `env_fields`, such
+    as the radius) the reward uses; default `EnvConfig()`.
+    """
     if name not in _REGISTRY:
         raise ValueError(
             f"unknown reward {name!r}; registered rewards: {', '.join(available_rewards())}"
         )
     entry = _REGISTRY[name]
+    from_env = sorted(set(constants) & set(entry.env_fields))
+    if from_env:
+        raise ValueError(
+            f"reward {name!r}: {', '.join(from_env)} come from the env config, not the reward's "
+            f"constants; set them there (e.g. --env.{from_env[0].replace('_', '-')})"
+        )
     merged = _merge_constants(name, entry.constants, constants)
+    if entry.env_fields:
+        from jaxnav.config import EnvConfig
+
+        env = env if env is not None else EnvConfig()
+        merged.update((k, float(getattr(env, k))) for k in entry.env_fields)
     return RewardStrategy(name, entry.fn, merged, entry.timeout_is_terminal)
 
 
 # ---------------------------------------------------------------------------------------------
-# Built-in strategies (SPEC §6).
+# Built-in strategies (§6).
 
 
 def _speed_term(inputs: RewardInputs) -> jax.Array:
@@ -309,12 +343,12 @@ register_reward(
     constants={
         "r_arrive": 80.0,
         "r_collision": -100.0,
-        "max_range": 20.0,  # metres, converts lidar_min to metres
         "c_v": 0.5,  # weight of v
         "c_omega": 0.5,  # weight of |ω|
         "c_obstacle": 0.5,  # weight of the obstacle term
         "obstacle_margin": 1.0,  # metres: obstacle term is max(0, margin - l_min)
     },
+    env_fields=("max_range",),  # metres, converts lidar_min to metres
 )
 register_reward(
     "hu",
@@ -327,12 +361,10 @@ register_reward(
         "r_cpo": -1.0,  # near-obstacle penalty: l_min < 2·radius
         "r_av": -1.0,  # turn-rate penalty: |ω| > w_turn
         "r_lv": -1.0,  # low-speed penalty: v < v_low_frac·v_max
-        "radius": 0.175,  # metres
-        "v_max": 0.5,  # m/s
         "w_turn": 0.8,  # rad/s
         "v_low_frac": 0.2,
-        "max_range": 20.0,  # metres
     },
+    env_fields=("radius", "v_max", "max_range"),  # metres, m/s, metres
 )
 register_reward(
     "grando",

@@ -15,10 +15,9 @@ reduction order; on one device the program is the single-device one.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import jax
@@ -26,9 +25,9 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxnav import distributed
-from jaxnav.agents import AgentConfig, make_agent
+from jaxnav.agents import make_agent
 from jaxnav.agents.base import Agent, random_actions
-from jaxnav.config import EnvConfig
+from jaxnav.config import TrainConfig
 from jaxnav.env import EnvParams, EnvState, NavEnv, make_env
 from jaxnav.replay import (
     ReplayState,
@@ -37,84 +36,6 @@ from jaxnav.replay import (
     replay_init,
     replay_sample,
 )
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything a training run needs besides the maps' contents."""
-
-    env: EnvConfig = field(default_factory=EnvConfig)
-    """Simulator, sensor, episode and reward settings."""
-    agent: AgentConfig = field(default_factory=AgentConfig)
-    """Learner settings (algorithm, networks, optimiser)."""
-    maps: tuple[str, ...] = ("maps/train_small.yaml",)
-    """Training map YAML files."""
-    num_envs: int = 64
-    """Robots stepping in lockstep."""
-    updates_per_iter: int = 1
-    """Gradient updates after each iteration (one transition per robot)."""
-    buffer_size: int = 1_000_000
-    """Replay capacity in transitions (split evenly over the robots)."""
-    warmup_steps: int = 10_000
-    """Transitions collected with uniform random actions before the policy acts and learns."""
-    total_steps: int = 0
-    """Stop after this many transitions (0 = no step limit)."""
-    total_episodes: int = 0
-    """Stop after this many finished episodes (0 = no episode limit)."""
-    delayed_reward: bool | None = None
-    """Spread terminal rewards over the last `delayed_horizon` stored transitions (SPEC §7);
-    None = on for TD3, off for SAC."""
-    delayed_horizon: int = 10
-    """Transitions a terminal reward is spread back over."""
-    seed: int = 0
-    """Seed of every random number in the run."""
-
-    def __post_init__(self) -> None:
-        errors = []
-        for name in ("num_envs", "updates_per_iter", "buffer_size", "delayed_horizon"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                errors.append(f"{name} must be an int >= 1, got {value!r}")
-        for name in ("warmup_steps", "total_steps", "total_episodes"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 0:
-                errors.append(f"{name} must be an int >= 0, got {value!r}")
-        if isinstance(self.buffer_size, int) and isinstance(self.num_envs, int):
-            if self.buffer_size < self.num_envs:
-                errors.append(
-                    f"buffer_size ({self.buffer_size}) must hold at least one transition per "
-                    f"robot (num_envs = {self.num_envs})"
-                )
-            elif self.agent.batch_size > self.buffer_size:
-                errors.append(
-                    f"batch_size ({self.agent.batch_size}) must not exceed buffer_size "
-                    f"({self.buffer_size})"
-                )
-        if not self.maps:
-            errors.append("maps must name at least one map file")
-        if self.agent.v_max != self.env.v_max or self.agent.w_max != self.env.w_max:
-            errors.append(
-                f"agent action bounds (v_max={self.agent.v_max}, w_max={self.agent.w_max}) must "
-                f"equal the env's (v_max={self.env.v_max}, w_max={self.env.w_max})"
-            )
-        if errors:
-            raise ValueError("invalid TrainConfig: " + "; ".join(errors))
-
-    @property
-    def capacity_per_env(self) -> int:
-        """Replay slots per robot."""
-        return max(1, self.buffer_size // self.num_envs)
-
-    @property
-    def use_delayed_reward(self) -> bool:
-        """Whether terminal rewards are spread back (the TD3 default)."""
-        if self.delayed_reward is None:
-            return self.agent.algo == "td3"
-        return self.delayed_reward
-
-    def replace(self, **changes: Any) -> TrainConfig:
-        """A copy with some fields changed (validated again)."""
-        return dataclasses.replace(self, **changes)
 
 
 @struct.dataclass
@@ -192,7 +113,7 @@ def make_train(cfg: TrainConfig, maps=None, mesh: jax.sharding.Mesh | None = Non
         # after the other across devices; split over devices, every device vmaps its robots.
         env_cfg = env_cfg.replace(step_chunk=0)
     env, params = make_env(list(maps if maps is not None else cfg.maps), env_cfg)
-    agent = make_agent(cfg.agent)
+    agent = make_agent(cfg.agent, cfg.env)
     n = cfg.num_envs
     a_cfg = cfg.agent
     batch_sharding = distributed.split_leading(mesh)
@@ -244,7 +165,8 @@ def make_train(cfg: TrainConfig, maps=None, mesh: jax.sharding.Mesh | None = Non
         key, k_act, k_rand, k_step, k_learn = jax.random.split(runner.key, 5)
         warm = runner.env_steps < cfg.warmup_steps
         policy_action = agent.act(runner.agent, runner.obs, k_act, False)
-        action = jnp.where(warm, random_actions(k_rand, n, a_cfg.v_max, a_cfg.w_max), policy_action)
+        explore = random_actions(k_rand, n, cfg.env.v_max, cfg.env.w_max)
+        action = jnp.where(warm, explore, policy_action)
         obs, env_state, reward, terminated, truncated, info = env.batch_step(
             k_step, runner.env_state, action, params
         )

@@ -1,7 +1,9 @@
-"""SAC / TD3 agents: config validation, squashing density, update invariants, bounds, jit + scan."""
+"""SAC / TD3 agents: config validation, registry, squashing density, update invariants, shared
+critic loss, bounds, jit + scan."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -10,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav.agents import AgentConfig, Transition, make_agent, td_target
+from jaxnav.agents import ALGORITHMS, AgentConfig, Transition, losses, make_agent, td_target
 from jaxnav.agents.networks import (
     Critic,
     DoubleCritic,
@@ -23,6 +25,7 @@ from jaxnav.agents.networks import (
     squash_normalised,
     squashed_log_prob,
 )
+from jaxnav.config import ALGOS, EnvConfig
 
 OBS_DIM = 61
 BATCH = 16
@@ -110,13 +113,66 @@ def test_config_defaults_match_spec():
         ("init_temperature", 0.0),
         ("policy_delay", 0),
         ("noise_clip", -0.1),
-        ("v_max", 0.0),
         ("log_std_min", 3.0),
     ],
 )
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
         AgentConfig(**{field: value})
+
+
+def test_action_bounds_are_the_env_configs():
+    """v_max / w_max live in EnvConfig only (validated there); AgentConfig has no such fields."""
+    with pytest.raises(ValueError, match="v_max"):
+        EnvConfig(v_max=0.0)
+    with pytest.raises(ValueError, match="w_max"):
+        EnvConfig(w_max=-1.0)
+    assert not {"v_max", "w_max"} & {f.name for f in dataclasses.fields(AgentConfig)}
+    with pytest.raises(TypeError):
+        AgentConfig(v_max=0.5)
+
+
+# ---------------------------------------------------------------- registry
+
+
+def test_registry_covers_the_configurable_algorithms():
+    assert set(ALGORITHMS) == set(ALGOS)
+    for algo in ALGOS:
+        assert make_agent(tiny_cfg(algo)).config.algo == algo
+
+
+def test_make_agent_unknown_algo_lists_known_ones():
+    cfg = tiny_cfg("sac")
+    object.__setattr__(cfg, "algo", "ppo")  # past AgentConfig's own validation
+    with pytest.raises(ValueError, match="ppo") as err:
+        make_agent(cfg)
+    for algo in ALGORITHMS:
+        assert repr(algo) in str(err.value)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_action_bounds_follow_env_config(algo):
+    """The actor's actions span EnvConfig's [0, v_max] x [-w_max, w_max], not the defaults."""
+    v_max, w_max = 1.2, 2.5
+    agent = make_agent(tiny_cfg(algo), EnvConfig(v_max=v_max, w_max=w_max))
+    default = make_agent(tiny_cfg(algo))
+    state = agent.init(jax.random.PRNGKey(30), OBS_DIM)
+    obs = 100.0 * jax.random.normal(jax.random.PRNGKey(31), (512, OBS_DIM))  # saturate heads
+    for a in (
+        agent.policy(state.actor_params, obs),
+        agent.act(state, obs, jax.random.PRNGKey(32), True),
+        agent.act(state, obs, jax.random.PRNGKey(33), False),
+    ):
+        assert bool(jnp.all((a[:, 0] >= 0.0) & (a[:, 0] <= v_max)))
+        assert bool(jnp.all(jnp.abs(a[:, 1]) <= w_max))
+        assert float(a[:, 0].max()) > 0.9 * v_max and float(jnp.abs(a[:, 1]).max()) > 0.9 * w_max
+    # Same parameters, default bounds: the actions scale by exactly the bound ratios.
+    np.testing.assert_allclose(
+        agent.policy(state.actor_params, obs),
+        default.policy(state.actor_params, obs) * jnp.array([v_max / V_MAX, w_max / W_MAX]),
+        rtol=1e-5,
+        atol=1e-6,
+    )
 
 
 # ---------------------------------------------------------------- squashing
@@ -224,6 +280,42 @@ def test_one_update_finite_and_critic_changes(algo):
         assert not tree_allclose(new.actor_params, state.actor_params)
         assert float(new.log_alpha) != float(state.log_alpha)
         assert float(metrics["alpha"]) == pytest.approx(1.0)
+
+
+def test_critic_loss_formula():
+    """0.5 * sum over critics of the mean squared TD error, with the Q values as aux."""
+    q = jnp.array([[1.0, 2.0, 3.0], [0.0, 2.0, 5.0]])
+    target = jnp.array([1.0, 1.0, 1.0])
+    loss, q_out = losses.critic_loss(None, lambda p, o, u: q, None, None, target)
+    assert float(loss) == pytest.approx(0.5 * ((0 + 1 + 4) / 3 + (1 + 1 + 16) / 3))
+    np.testing.assert_array_equal(q_out, q)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_critic_loss_is_the_shared_function(algo, monkeypatch):
+    """Both algorithms fit their critics with `losses.critic_loss`: the update's critic loss is
+    that function's value at the old critic parameters on the update's own inputs."""
+    calls = []
+    shared = losses.critic_loss
+
+    def spy(critic_params, critic_apply, obs, u, target_q):
+        calls.append((critic_apply, obs, u, target_q))
+        return shared(critic_params, critic_apply, obs, u, target_q)
+
+    monkeypatch.setattr(losses, "critic_loss", spy)
+    agent = make_agent(tiny_cfg(algo))
+    monkeypatch.undo()
+    state = agent.init(jax.random.PRNGKey(40), OBS_DIM)
+    batch = make_batch(jax.random.PRNGKey(41))
+    _, metrics = agent.update(state, batch, jax.random.PRNGKey(42))  # eager: concrete inputs
+    assert len(calls) == 1
+    critic_apply, obs, u, target_q = calls[0]
+    np.testing.assert_array_equal(obs, batch.obs)
+    np.testing.assert_allclose(u, normalise_action(batch.action, V_MAX, W_MAX), atol=1e-7)
+    loss, q = shared(state.critic_params, critic_apply, obs, u, target_q)
+    np.testing.assert_allclose(metrics["critic_loss"], loss, rtol=1e-6)
+    np.testing.assert_allclose(metrics["q_mean"], jnp.mean(q), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(metrics["target_q_mean"], jnp.mean(target_q), rtol=1e-6)
 
 
 def polyak_ok(new_target, new_online, old_target, tau: float) -> bool:

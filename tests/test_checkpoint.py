@@ -1,5 +1,6 @@
 """Checkpoints: exact round trip, exact resume, keep-k, corruption fallback (truncation, bit flips
-in data, manifest and metadata), unfinished writes, the fault hook, shape checks, light."""
+in data, manifest and metadata), unfinished writes, the fault hook, shape checks, light, and the
+actor-only restore of evaluations."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav.agents import AgentConfig
-from jaxnav.checkpoint import FORMAT, Checkpointer, CheckpointError, _json_digest
+from jaxnav.agents import AgentConfig, make_agent
+from jaxnav.checkpoint import FORMAT, Checkpointer, CheckpointError, _json_digest, restore_actor
 from jaxnav.config import EnvConfig
 from jaxnav.export import param_checksum
 from jaxnav.mapgen import room_with_boxes
@@ -290,3 +291,38 @@ def test_prefix_restore_reads_and_verifies_only_that_part(trained, tmp_path: Pat
         got, metadata = ck.restore(like=like, prefix="agent.actor_params")
         assert metadata == meta(1) and len(ck.skipped) == 1 and actor_field in ck.skipped[0]
         assert_same(got, actor)
+
+
+def _drop_replay(step_dir: Path) -> None:
+    """Delete every array of the replay buffer from a step's `state` item (an OCDBT database)."""
+    import tensorstore as ts
+
+    kv = ts.KvStore.open({"driver": "ocdbt", "base": f"file://{step_dir}/state/"}).result()
+    kv.delete_range(ts.KvStore.KeyRange("replay.", "replay/")).result()
+
+
+def test_restore_actor_reads_the_actor_alone(trained, tmp_path: Path) -> None:
+    """`restore_actor` (eval.py's restore): the actor comes back exact on a template of the
+    agent's init shapes from a step whose replay buffer was deleted (so it is not read), and
+    names the step it read; missing folders and steps are errors naming them."""
+    _, runner = trained
+    actor = runner.agent.actor_params
+    agent = make_agent(CFG.agent, CFG.env)
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    like = jax.eval_shape(lambda k: agent.init(k, CFG.env.obs_dim), key).actor_params
+    with Checkpointer(tmp_path) as ck:
+        ck.save(1, runner, meta(1))
+        ck.save(2, runner, meta(2))
+    _drop_replay(tmp_path / "2")
+    with Checkpointer(tmp_path, read_only=True) as ck:  # the whole runner needs the buffer
+        with pytest.raises(CheckpointError, match=r"/2: data unreadable.*replay\."):
+            ck.restore(2, like=runner)
+    for step in (None, 2):
+        got = restore_actor(tmp_path, step, like)
+        assert (got.step, got.metadata, got.skipped) == (2, meta(2), [])
+        assert_same(got.params, actor)
+        assert param_checksum(got.params) == param_checksum(actor)
+    with pytest.raises(CheckpointError, match=r"7: no such checkpoint \(have \[1, 2\]\)"):
+        restore_actor(tmp_path, 7, like)
+    with pytest.raises(CheckpointError, match="nowhere: no such checkpoint folder"):
+        restore_actor(tmp_path / "nowhere", None, like)

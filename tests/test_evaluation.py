@@ -269,6 +269,41 @@ def test_circling_far_from_one_point_is_a_timeout_but_not_stuck() -> None:
     assert (rec["big"]["timeouts"], rec["big"]["stuck"]) == (8, 0)
 
 
+@pytest.mark.parametrize("fidelity", ["default", "realistic"])
+def test_final_pose_is_the_pre_reset_pose_the_rollout_measures_to(fidelity: str) -> None:
+    """`info["final_pose"]`, which the rollout measures path lengths and terminal positions to,
+    is the pose `NavEnv.integrate` moves to, before the auto-reset: equal to the next state's
+    pose where the episode goes on, and replaced by the reset where it ended."""
+    from jaxnav.config import fidelity_config
+
+    cfg = fidelity_config(fidelity, CFG.replace(max_steps=3))
+    env, params = make_env([open_room()], cfg)
+    # A wall behind (collision), the goal ahead (success), open space (timeout at step 3).
+    poses = jnp.array([[0.45, 4.0, np.pi], [4.0, 4.0, 0.0], [4.0, 2.0, np.pi / 2]], jnp.float32)
+    goals = jnp.array([[4.0, 6.0], [4.3, 4.0], [6.0, 6.0]], jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    _, state = jax.vmap(env.reset_to, in_axes=(0, None, None, 0, 0))(keys, params, 0, poses, goals)
+    action = jnp.tile(jnp.array([0.5, 0.0], jnp.float32), (3, 1))
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    integrate = jax.jit(jax.vmap(env.integrate, in_axes=(0, 0, None)))
+    first = np.full(3, "", object)  # how each robot's first episode ended
+    for i in range(3):
+        moved = integrate(state, action, params)[0]
+        _, nxt, _, _, _, info = step(jax.random.split(keys[i], 3), state, action, params)
+        done = np.asarray(info["success"] | info["collision"] | info["timeout"])
+        final = np.asarray(info["final_pose"])
+        assert final.shape == (3, 3) and final.dtype == np.float32
+        np.testing.assert_allclose(final, np.asarray(moved), atol=1e-6)
+        np.testing.assert_array_equal(final[~done], np.asarray(nxt.pose)[~done])
+        if done.any():  # those robots restarted elsewhere
+            assert not np.allclose(final[done, :2], np.asarray(nxt.pose)[done, :2])
+        for name in ("collision", "success", "timeout"):
+            hit = np.asarray(info[name]) & (first == "")
+            first[hit] = name
+        state = nxt
+    assert first.tolist() == ["collision", "success", "timeout"]
+
+
 def test_trial_chunks_are_balanced_and_group_pairs() -> None:
     assert trial_chunk_size(0, 200) == 200 and trial_chunk_size(500, 200) == 200
     assert trial_chunk_size(32, 200) == 29  # 7 chunks of 29 (3 padded), not 32 + 32 + ... + 8

@@ -38,7 +38,7 @@ EXACT_MIN, EXACT_INC = -FOV / 2, FOV / (ENV_CFG.num_beams - 1)
 def exported(request, tmp_path_factory):
     """(agent, actor params with non-trivial outputs, path of the exported actor.npz)."""
     cfg = AgentConfig(algo=request.param, hidden=HIDDEN)
-    agent = make_agent(cfg)
+    agent = make_agent(cfg, ENV_CFG)
     params = agent.init(jax.random.PRNGKey(3), ENV_CFG.obs_dim).actor_params
     leaves, treedef = jax.tree_util.tree_flatten(params)
     keys = jax.random.split(jax.random.PRNGKey(4), len(leaves))
@@ -213,6 +213,19 @@ def test_unreadable_files_are_refused(exported, tmp_path) -> None:
         NumpyPolicy.load(tmp_path)  # a directory
 
 
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_export_takes_action_bounds_from_env_config(algo, tmp_path) -> None:
+    """Bounds other than the defaults: the file and the NumPy policy follow `env_cfg`."""
+    env_cfg = EnvConfig(v_max=0.8, w_max=1.5)
+    cfg = AgentConfig(algo=algo, hidden=HIDDEN)
+    agent = make_agent(cfg, env_cfg)
+    params = agent.init(jax.random.PRNGKey(7), env_cfg.obs_dim).actor_params
+    policy = NumpyPolicy.load(export_actor(params, cfg, env_cfg, tmp_path / "a.npz"))
+    assert (policy.v_max, policy.w_max) == (0.8, 1.5)
+    obs = np.random.default_rng(2).uniform(-1, 1, (8, env_cfg.obs_dim)).astype(np.float32)
+    np.testing.assert_allclose(policy(obs), agent.policy(params, jnp.asarray(obs)), atol=1e-5)
+
+
 def test_policy_numpy_runs_without_jax(exported, tmp_path) -> None:
     agent, params, path = exported
     obs = np.random.default_rng(1).uniform(-1, 1, (4, 61)).astype(np.float32)
@@ -220,7 +233,7 @@ def test_policy_numpy_runs_without_jax(exported, tmp_path) -> None:
     script = textwrap.dedent(
         f"""
         import importlib.abc, importlib.util, sys
-        BLOCKED = ("jax", "jaxlib", "flax", "optax", "jaxnav")
+        BLOCKED = ("jax", "jaxlib", "flax", "optax")
         class Block(importlib.abc.MetaPathFinder):
             def find_spec(self, name, path=None, target=None):
                 if name.split(".")[0] in BLOCKED:
@@ -234,6 +247,8 @@ def test_policy_numpy_runs_without_jax(exported, tmp_path) -> None:
         policy = mod.NumpyPolicy.load({str(path)!r})
         np.save({str(tmp_path / "act.npy")!r}, policy(np.load({str(tmp_path / "obs.npy")!r})))
         assert not [m for m in sys.modules if m.split(".")[0] in BLOCKED], "jax was imported"
+        ours = sorted(m for m in sys.modules if m.split(".")[0] == "jaxnav")
+        assert ours == ["jaxnav", "jaxnav.config"], ours  # the defaults only, no simulator
         """
     )
     subprocess.run([sys.executable, "-c", script], check=True, timeout=120)

@@ -1,4 +1,4 @@
-"""The `realistic` simulator fidelity (SPEC §9): actuation, sensor noise and dropout, radius."""
+"""The `realistic` simulator fidelity (docs/paper.md §9): actuation, sensor noise, dropout, size."""
 
 from __future__ import annotations
 

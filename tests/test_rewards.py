@@ -1,4 +1,4 @@
-"""Hand-computed checks of every reward strategy and branch (SPEC §6), plus the registry."""
+"""Hand-computed checks of every reward strategy and branch (docs/paper.md §6), and the registry."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import rewards
+from jaxnav import EnvConfig, make_env, rewards
 from jaxnav.rewards import (
     RewardInputs,
     RewardStrategy,
@@ -212,12 +212,14 @@ def test_cimurs_code_far_obstacle_no_penalty() -> None:
     assert value(get_reward("cimurs_code"), inputs) == pytest.approx(-0.05, abs=1e-6)
 
 
-def test_cimurs_code_max_range_override() -> None:
+def test_cimurs_code_max_range_comes_from_the_env() -> None:
     lmin = np.full(57, 0.5, np.float32)
     lmin[3] = 0.1  # with max_range 5: 0.5 m -> 0.5*(1 - 0.5) = 0.25
     inputs = make_inputs(v=0.4, omega=-0.5, lidar_min=lmin)
-    s = get_reward("cimurs_code", max_range=5.0)
+    s = get_reward("cimurs_code", env=EnvConfig(max_range=5.0))
     assert value(s, inputs) == pytest.approx(0.2 - 0.25 - 0.25, abs=1e-6)
+    with pytest.raises(ValueError, match="max_range come from the env config"):
+        get_reward("cimurs_code", max_range=5.0)
 
 
 # ----------------------------------------------------------------------------------------- hu
@@ -289,13 +291,11 @@ def test_hu_overrides() -> None:
         r_cpo=-5.0,
         r_av=-3.0,
         r_lv=-7.0,
-        radius=0.25,
         w_turn=0.4,
-        v_max=1.0,
         v_low_frac=0.5,
-        max_range=10.0,
         r_arrive=11.0,
         r_collision=-13.0,
+        env=EnvConfig(radius=0.25, v_max=1.0, max_range=10.0),
     )
     # lmin0 0.04 -> 0.4 m < 2*0.25 (default radius would be off); |0.5| > 0.4; 0.3 < 0.5*1.0
     got = value(s, hu_inputs(lmin0=0.04))
@@ -304,6 +304,21 @@ def test_hu_overrides() -> None:
     assert value(s, hu_inputs(collided=True)) == -13.0
     # defaults are untouched by the overrides
     assert get_reward("hu").constants["c_d"] == 40.0
+
+
+def test_hu_reads_the_robot_of_the_env_config() -> None:
+    """The near-obstacle penalty uses the env's radius: 0.26 m under the realistic fidelity."""
+    from jaxnav.config import fidelity_config
+
+    realistic = fidelity_config("realistic")
+    assert get_reward("hu", env=realistic).constants["radius"] == realistic.radius == 0.26
+    env, _ = make_env(["maps/train_small.yaml"], realistic.replace(reward="hu"))
+    assert env.reward_fn.constants["radius"] == 0.26
+    # 0.4 m to the nearest obstacle: inside 2 radii of 0.26 m, outside 2 radii of 0.175 m
+    near = hu_inputs(lmin0=0.02)
+    assert value(get_reward("hu", env=realistic), near) == pytest.approx(
+        value(get_reward("hu"), near) - 1.0, abs=1e-5
+    )
 
 
 # ------------------------------------------------------------------------------------- grando

@@ -1,4 +1,9 @@
-"""Shared agent interface: `AgentConfig`, the `Transition` batch, `Agent` (pure functions).
+"""Shared agent interface: `Agent` (an algorithm as pure functions) and the helpers every
+algorithm uses (`td_target`, `random_actions`, `select`).
+
+The settings are `jaxnav.config.AgentConfig`; the action bounds v_max, w_max are the env's
+(`jaxnav.config.EnvConfig`). `Transition`, `Params` and `AgentState` live in `jaxnav.types` and
+are re-exported here. The registry (`make_agent`) is `jaxnav.agents`.
 
 Actions crossing this interface are PHYSICAL: column 0 is v in m/s within [0, v_max], column 1 is
 omega in rad/s within [-w_max, w_max]. Inside the agents actions live in the normalised box
@@ -7,119 +12,26 @@ u in [-1, 1]^2 (u0 = 2 v / v_max - 1, u1 = omega / w_max); see `jaxnav.agents.ne
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-ALGOS = ("sac", "td3")
+from jaxnav.config import ALGOS, AgentConfig
+from jaxnav.types import AgentState, Params, Transition
 
-Params = Any
-"""A flax variables dict, e.g. `{"params": {...}}`."""
-
-AgentState = Any
-"""The algorithm's state: `jaxnav.agents.sac.SACState` or `jaxnav.agents.td3.TD3State`; both have
-`actor_params` (the flax variables of the actor) and `step` (gradient updates done)."""
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """Learner hyper-parameters (SPEC §7, Table 1 of the paper)."""
-
-    algo: str = "sac"
-    """Learning algorithm: `sac` (soft actor-critic) or `td3` (twin delayed DDPG)."""
-    hidden: tuple[int, ...] = (512, 512, 512)
-    """Widths of the dense ReLU layers of the actor and of each critic."""
-    actor_lr: float = 3e-4
-    """Adam learning rate of the actor."""
-    critic_lr: float = 3e-4
-    """Adam learning rate of the twin critics."""
-    alpha_lr: float = 3e-4
-    """Adam learning rate of SAC's log-temperature (unused by TD3)."""
-    batch_size: int = 256
-    """Transitions per gradient update (sampled uniformly from the replay buffer)."""
-    gamma: float = 0.99
-    """Discount factor per control step."""
-    tau: float = 0.005
-    """Polyak rate of the target networks: target <- tau * online + (1 - tau) * target."""
-    init_temperature: float = 1.0
-    """SAC: initial entropy temperature alpha (the log-temperature starts at its log)."""
-    target_entropy: float = -2.0
-    """SAC: target policy entropy in nats, measured in the normalised action box [-1, 1]^2
-    (-2 = -dim(A), the usual heuristic for tanh-squashed actions)."""
-    log_std_min: float = -5.0
-    """SAC: smallest log standard deviation of the Gaussian pre-activation."""
-    log_std_max: float = 2.0
-    """SAC: largest log standard deviation of the Gaussian pre-activation."""
-    exploration_noise: float = 0.1
-    """TD3: std of the Gaussian noise `act` adds when not deterministic, in units of the action
-    half-range (i.e. in the normalised box [-1, 1]^2; 0.1 is 0.025 m/s and 0.1 rad/s by default)."""
-    policy_noise: float = 0.2
-    """TD3: std of the target-policy smoothing noise, in units of the action half-range."""
-    noise_clip: float = 0.5
-    """TD3: the smoothing noise is clipped to [-noise_clip, noise_clip] half-ranges."""
-    policy_delay: int = 2
-    """TD3: the actor and all targets are updated on every `policy_delay`-th critic update."""
-    v_max: float = 0.5
-    """Largest linear velocity in m/s (the smallest is 0)."""
-    w_max: float = 1.0
-    """Largest angular velocity magnitude in rad/s."""
-
-    def __post_init__(self) -> None:
-        """Normalise `hidden` to a tuple and validate every field (ValueError names the field)."""
-        if not isinstance(self.hidden, tuple):
-            object.__setattr__(self, "hidden", tuple(self.hidden))
-        errors = []
-        if self.algo not in ALGOS:
-            errors.append(f"algo must be one of {ALGOS}, got {self.algo!r}")
-        if len(self.hidden) == 0 or any(
-            not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in self.hidden
-        ):
-            errors.append(f"hidden must be a non-empty tuple of positive ints, got {self.hidden!r}")
-        positive = ("actor_lr critic_lr alpha_lr tau init_temperature v_max w_max").split()
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                errors.append(f"{name} must be a finite number > 0, got {value!r}")
-        if not self.tau <= 1:
-            errors.append(f"tau must be <= 1, got {self.tau!r}")
-        if not 0 <= self.gamma <= 1:
-            errors.append(f"gamma must be in [0, 1], got {self.gamma!r}")
-        for name in ("exploration_noise", "policy_noise", "noise_clip"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                errors.append(f"{name} must be a finite number >= 0, got {value!r}")
-        for name in ("batch_size", "policy_delay"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                errors.append(f"{name} must be an int >= 1, got {value!r}")
-        for name in ("target_entropy", "log_std_min", "log_std_max"):
-            if not math.isfinite(getattr(self, name)):
-                errors.append(f"{name} must be finite, got {getattr(self, name)!r}")
-        if not self.log_std_min < self.log_std_max:
-            errors.append(
-                f"log_std_min ({self.log_std_min!r}) must be < log_std_max ({self.log_std_max!r})"
-            )
-        if errors:
-            raise ValueError("invalid AgentConfig: " + "; ".join(errors))
-
-    def replace(self, **changes: Any) -> AgentConfig:
-        """A copy with some fields changed (validated again)."""
-        return dataclasses.replace(self, **changes)
-
-
-class Transition(NamedTuple):
-    """A batch of transitions; `terminated` = 1 stops bootstrapping (truncations store 0)."""
-
-    obs: jax.Array  # [B, obs_dim] float32, observation before the action
-    action: jax.Array  # [B, 2] float32, physical (v m/s, omega rad/s)
-    reward: jax.Array  # [B] float32
-    next_obs: jax.Array  # [B, obs_dim] float32, observation after the action (pre-reset)
-    terminated: jax.Array  # [B] float32 or bool, 1 = terminal (no bootstrap)
+__all__ = [
+    "ALGOS",
+    "Agent",
+    "AgentConfig",
+    "AgentState",
+    "Params",
+    "Transition",
+    "random_actions",
+    "select",
+    "td_target",
+]
 
 
 class Agent(NamedTuple):
@@ -156,16 +68,3 @@ def select(pred: jax.Array | bool, on_true: Any, on_false: Any) -> Any:
     if isinstance(pred, bool):
         return on_true if pred else on_false
     return jax.tree_util.tree_map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
-
-
-def make_agent(cfg: AgentConfig) -> Agent:
-    """Build the `Agent` for `cfg.algo`."""
-    if cfg.algo == "sac":
-        from jaxnav.agents.sac import make_sac
-
-        return make_sac(cfg)
-    if cfg.algo == "td3":
-        from jaxnav.agents.td3 import make_td3
-
-        return make_td3(cfg)
-    raise ValueError(f"algo must be one of {ALGOS}, got {cfg.algo!r}")

@@ -1,8 +1,9 @@
-"""Soft actor-critic: twin critics with Polyak targets and a learned temperature (SPEC §7).
+"""Soft actor-critic: twin critics with Polyak targets and a learned temperature (§7).
 
-One `update` = critic step (clipped double-Q soft target) -> target Polyak step -> actor step
-(against the freshly updated critics) -> temperature step (towards `target_entropy`, using the
-log-probabilities of the actor's pre-update samples). All three optimisers are Adam.
+One `update` = critic step (clipped double-Q soft target, `losses.critic_loss`) -> target Polyak
+step -> actor step (against the freshly updated critics) -> temperature step (towards
+`target_entropy`, using the log-probabilities of the actor's pre-update samples). All three
+optimisers are Adam; each step is a `gradients.gradient_update_fn`.
 """
 
 from __future__ import annotations
@@ -12,7 +13,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jaxnav.agents.base import Agent, AgentConfig, Params, Transition, select, td_target
+from jaxnav.agents import losses
+from jaxnav.agents.base import Agent, select, td_target
+from jaxnav.agents.gradients import gradient_update_fn
 from jaxnav.agents.networks import (
     DoubleCritic,
     GaussianActor,
@@ -21,6 +24,8 @@ from jaxnav.agents.networks import (
     sample_squashed,
     squash,
 )
+from jaxnav.config import AgentConfig, EnvConfig
+from jaxnav.types import Params, Transition
 
 
 @flax.struct.dataclass
@@ -31,19 +36,38 @@ class SACState:
     critic_params: Params  # DoubleCritic variables (leaves stacked [2, ...])
     target_critic_params: Params  # Polyak average of critic_params
     log_alpha: jax.Array  # [] float32, log of the entropy temperature
-    actor_opt_state: optax.OptState
-    critic_opt_state: optax.OptState
-    alpha_opt_state: optax.OptState
+    actor_opt_state: optax.OptState  # Adam state of actor_params
+    critic_opt_state: optax.OptState  # Adam state of critic_params
+    alpha_opt_state: optax.OptState  # Adam state of log_alpha
     step: jax.Array  # [] int32, gradient updates done
 
 
-def make_sac(cfg: AgentConfig) -> Agent:
-    """Build SAC's pure `init`, `act`, `update` and deterministic `policy` for `cfg`."""
+def make_sac(cfg: AgentConfig, env: EnvConfig) -> Agent:
+    """Build SAC's pure `init`, `act`, `update` and deterministic `policy` for `cfg`; the action
+    bounds are `env.v_max` (m/s) and `env.w_max` (rad/s)."""
+    v_max, w_max = env.v_max, env.w_max
     actor = GaussianActor(cfg.hidden, cfg.log_std_min, cfg.log_std_max)
     critic = DoubleCritic(cfg.hidden)
     actor_opt = optax.adam(cfg.actor_lr)
     critic_opt = optax.adam(cfg.critic_lr)
     alpha_opt = optax.adam(cfg.alpha_lr)
+
+    def actor_loss(
+        params: Params, obs: jax.Array, critic_params: Params, alpha: jax.Array, key: jax.Array
+    ) -> tuple[jax.Array, jax.Array]:
+        """E[alpha * log pi(u|s) - min_i Q_i(s, u)] with u reparameterised; aux: log pi [B]."""
+        mean, log_std = actor.apply(params, obs)
+        _, u, logp = sample_squashed(key, mean, log_std)
+        q_pi = critic.apply(critic_params, obs, u).min(axis=0)
+        return jnp.mean(alpha * logp - q_pi), logp
+
+    def alpha_loss(log_alpha: jax.Array, logp: jax.Array) -> jax.Array:
+        """-log_alpha * E[log pi + target_entropy] (raises alpha when entropy is too low)."""
+        return -jnp.mean(log_alpha * (logp + cfg.target_entropy))
+
+    critic_step = gradient_update_fn(losses.critic_loss, critic_opt, has_aux=True)
+    actor_step = gradient_update_fn(actor_loss, actor_opt, has_aux=True)
+    alpha_step = gradient_update_fn(alpha_loss, alpha_opt)
 
     def init(key: jax.Array, obs_dim: int) -> SACState:
         """Fresh networks (targets equal to the critics), temperature `init_temperature`."""
@@ -67,18 +91,18 @@ def make_sac(cfg: AgentConfig) -> Agent:
     def policy(actor_params: Params, obs: jax.Array) -> jax.Array:
         """Deterministic physical action [B, 2]: the squashed Gaussian mean."""
         mean, _ = actor.apply(actor_params, obs)
-        return squash(mean, cfg.v_max, cfg.w_max)
+        return squash(mean, v_max, w_max)
 
     def act(
         state: SACState, obs: jax.Array, key: jax.Array, deterministic: bool | jax.Array = False
     ) -> jax.Array:
         """Physical actions [B, 2]: squashed mean if deterministic, else a squashed sample."""
         mean, log_std = actor.apply(state.actor_params, obs)
-        greedy = squash(mean, cfg.v_max, cfg.w_max)
+        greedy = squash(mean, v_max, w_max)
         if deterministic is True:
             return greedy
         _, u, _ = sample_squashed(key, mean, log_std)
-        return select(deterministic, greedy, denormalise_action(u, cfg.v_max, cfg.w_max))
+        return select(deterministic, greedy, denormalise_action(u, v_max, w_max))
 
     def update(
         state: SACState, batch: Transition, key: jax.Array
@@ -86,7 +110,7 @@ def make_sac(cfg: AgentConfig) -> Agent:
         """One SAC gradient step on `batch`; jittable, scan-safe."""
         k_next, k_pi = jax.random.split(key)
         alpha = jnp.exp(state.log_alpha)
-        u_batch = normalise_action(batch.action, cfg.v_max, cfg.w_max)
+        u_batch = normalise_action(batch.action, v_max, w_max)
 
         # Soft clipped double-Q target from the target critics and a fresh next action.
         next_mean, next_log_std = actor.apply(state.actor_params, batch.next_obs)
@@ -95,48 +119,21 @@ def make_sac(cfg: AgentConfig) -> Agent:
         target_q = td_target(batch.reward, batch.terminated, next_q - alpha * next_logp, cfg.gamma)
         target_q = jax.lax.stop_gradient(target_q)
 
-        def critic_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
-            """0.5 * sum over both critics of the mean squared TD error."""
-            q = critic.apply(params, batch.obs, u_batch)  # [2, B]
-            return 0.5 * jnp.sum(jnp.mean(jnp.square(q - target_q[None]), axis=1)), q
-
-        (critic_loss, q), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
-            state.critic_params
+        (critic_loss, q), critic_params, critic_opt_state = critic_step(
+            state.critic_params, state.critic_opt_state, critic.apply, batch.obs, u_batch, target_q
         )
-        c_updates, critic_opt_state = critic_opt.update(
-            critic_grads, state.critic_opt_state, state.critic_params
-        )
-        critic_params = optax.apply_updates(state.critic_params, c_updates)
         target_critic_params = optax.incremental_update(
             critic_params, state.target_critic_params, cfg.tau
         )
 
-        def actor_loss_fn(params: Params) -> tuple[jax.Array, jax.Array]:
-            """E[alpha * log pi(u|s) - min_i Q_i(s, u)] with u reparameterised."""
-            mean, log_std = actor.apply(params, batch.obs)
-            _, u, logp = sample_squashed(k_pi, mean, log_std)
-            q_pi = critic.apply(critic_params, batch.obs, u).min(axis=0)
-            return jnp.mean(alpha * logp - q_pi), logp
-
-        (actor_loss, logp), actor_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(
-            state.actor_params
+        (actor_loss_value, logp), actor_params, actor_opt_state = actor_step(
+            state.actor_params, state.actor_opt_state, batch.obs, critic_params, alpha, k_pi
         )
-        a_updates, actor_opt_state = actor_opt.update(
-            actor_grads, state.actor_opt_state, state.actor_params
-        )
-        actor_params = optax.apply_updates(state.actor_params, a_updates)
 
         logp = jax.lax.stop_gradient(logp)
-
-        def alpha_loss_fn(log_alpha: jax.Array) -> jax.Array:
-            """-log_alpha * E[log pi + target_entropy] (raises alpha when entropy is too low)."""
-            return -jnp.mean(log_alpha * (logp + cfg.target_entropy))
-
-        alpha_loss, alpha_grad = jax.value_and_grad(alpha_loss_fn)(state.log_alpha)
-        t_updates, alpha_opt_state = alpha_opt.update(
-            alpha_grad, state.alpha_opt_state, state.log_alpha
+        alpha_loss_value, log_alpha, alpha_opt_state = alpha_step(
+            state.log_alpha, state.alpha_opt_state, logp
         )
-        log_alpha = optax.apply_updates(state.log_alpha, t_updates)
 
         new_state = SACState(
             actor_params=actor_params,
@@ -150,8 +147,8 @@ def make_sac(cfg: AgentConfig) -> Agent:
         )
         metrics = {
             "critic_loss": critic_loss,
-            "actor_loss": actor_loss,
-            "alpha_loss": alpha_loss,
+            "actor_loss": actor_loss_value,
+            "alpha_loss": alpha_loss_value,
             "alpha": alpha,
             "entropy": -jnp.mean(logp),
             "q_mean": jnp.mean(q),

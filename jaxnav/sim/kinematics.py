@@ -2,7 +2,7 @@
 
 `move` integrates an ideal actuator (velocity = command for the whole step); `actuate` turns a
 command into per-sub-step velocities under actuation latency and acceleration limits (the
-realistic fidelity, SPEC §9) and `move_profile` integrates such a profile.
+realistic fidelity, docs/paper.md §9) and `move_profile` integrates such a profile.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Per-robot grid of known cells and the information gain G of each scan (SPEC §5).
+"""Per-robot grid of known cells and the information gain G of each scan (docs/paper.md §5).
 
 A coarse cell becomes known when a beam crosses it before (or at) its hit. Instead of walking
 every beam through the grid, every cell face in view is tested at once: the bearings of the

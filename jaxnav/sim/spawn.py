@@ -1,4 +1,4 @@
-"""Start and goal sampling in one connected free region of a map (SPEC §4)."""
+"""Start and goal sampling in one connected free region of a map (docs/paper.md §4)."""
 
 from __future__ import annotations
 

@@ -27,8 +27,10 @@ from typing import Annotated, Any
 import numpy as np
 import tyro
 
-from jaxnav.cli_train import UsageError, jaxnav_version, provenance
-from jaxnav.fileio import atomic_write
+from jaxnav.config import ConfigError as UsageError
+from jaxnav.config import train_config_from_dict
+from jaxnav.fileio import write_json_atomic
+from jaxnav.run.folder import jaxnav_version, provenance
 
 GIF_FRAMES = 60
 """Most frames in the `--render` GIF."""
@@ -94,43 +96,6 @@ class Plan:
 
 
 # --------------------------------------------------------------------------- configs
-
-
-def _tuples(value: Any) -> Any:
-    """JSON lists back to the tuples the frozen configs hold (recursively)."""
-    if isinstance(value, list):
-        return tuple(_tuples(v) for v in value)
-    return value
-
-
-def _from_dict(cls, data: dict, where: str):
-    """A config dataclass from its JSON dict: unknown keys are errors, missing keys default."""
-    if not isinstance(data, dict):
-        raise UsageError(f"{where}: expected a JSON object, got {type(data).__name__}")
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise UsageError(f"{where}: unknown fields {unknown} (written by a newer jaxnav?)")
-    return {k: _tuples(v) for k, v in data.items()}
-
-
-def train_config_from_dict(doc: dict, where: str = "config.json"):
-    """The TrainConfig a run's `config.json["train"]` describes (UsageError if it cannot be)."""
-    from jaxnav.agents import AgentConfig
-    from jaxnav.config import EnvConfig
-    from jaxnav.training import TrainConfig
-
-    kwargs = _from_dict(TrainConfig, doc, f"{where}: train")
-    try:
-        kwargs["env"] = EnvConfig(**_from_dict(EnvConfig, doc.get("env", {}), f"{where}: env"))
-        kwargs["agent"] = AgentConfig(
-            **_from_dict(AgentConfig, doc.get("agent", {}), f"{where}: agent")
-        )
-        return TrainConfig(**kwargs)
-    except (TypeError, ValueError) as err:
-        if isinstance(err, UsageError):
-            raise
-        raise UsageError(f"{where}: {err}") from err
 
 
 # --------------------------------------------------------------------------- checks
@@ -227,7 +192,7 @@ def _plan_run(args: Args) -> Plan:
         raise UsageError(f"--run: {config_path} is not readable JSON: {err}") from err
     if not isinstance(doc, dict) or "train" not in doc:
         raise UsageError(f"--run: {config_path} has no 'train' section")
-    train_cfg = train_config_from_dict(doc["train"], str(config_path))
+    train_cfg = train_config_from_dict(doc["train"], f"{config_path}: train")
     ckpt_dir = run / "checkpoints"
     if not ckpt_dir.is_dir():
         raise UsageError(f"--run: {ckpt_dir} does not exist (no checkpoint to evaluate)")
@@ -409,11 +374,6 @@ def markdown_table(records: dict) -> str:
     return "\n".join(rows)
 
 
-def write_json_atomic(path: Path, doc: Any) -> Path:
-    """Write `doc` as indented JSON to `path` atomically (see `jaxnav.fileio.atomic_write`)."""
-    return atomic_write(path, lambda f: f.write(json.dumps(doc, indent=2) + "\n"))
-
-
 def eval_provenance(p: Plan, wall_s: float, pair_files: list) -> dict:
     """Where the numbers come from: code, devices, settings and the policy's source."""
     import jax
@@ -573,5 +533,4 @@ __all__ = [
     "main",
     "markdown_table",
     "plan",
-    "train_config_from_dict",
 ]
