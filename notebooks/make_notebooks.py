@@ -33,8 +33,8 @@ def quickstart() -> list:
     return [
         new_markdown_cell(
             "# Quickstart: train, evaluate, look at a trajectory\n\n"
-            "Trains a small SAC policy with `train.py`'s `smoke` preset (in this process, through "
-            "`jaxnav.cli_train.main`, exactly what `python train.py ...` runs), evaluates it with "
+            "Trains a small SAC policy with the `smoke` preset (in this process, through the "
+            "Python API `jaxnav.run.loop.start` that `python train.py` calls), evaluates it with "
             "`eval.py`'s protocol (fixed start/goal pairs, deterministic policy, exact binomial "
             "intervals) and draws its trajectories on a test map.\n\n"
             "With `JAXNAV_NOTEBOOK_TINY=1` (CI) the run shrinks to the sweep's `tiny` budget: "
@@ -49,18 +49,19 @@ def quickstart() -> list:
         ),
         new_code_cell(
             """\
-from jaxnav import cli_train
-from jaxnav.experiments import SCALES, TRAIN_MAPS
+from jaxnav.config import PRESETS
+from jaxnav.experiments import SCALES, Combo, train_configs
+from jaxnav.run.loop import start
 
 RUN = OUT / "quickstart-sac-ours"
-argv = ["--preset", "smoke", "--algo", "sac", "--reward", "ours", "--out", str(RUN)]
+smoke = PRESETS["smoke"]  # a TrainConfig and a RunConfig; .replace(...) changes any field
+cfg, run = smoke.train, smoke.run.replace(out=str(RUN))
 if TINY:  # the sweep's tiny budget on the three training maps (programs shared with it)
-    argv += [*SCALES["tiny"].train_flags, "--eval-trials", "1", "--maps"]
-    argv += [f"maps/{m}.yaml" for m in TRAIN_MAPS]
+    cfg, run = train_configs(Combo("sac", "ours", 0, RUN), SCALES["tiny"])
 if (RUN / "summary.json").exists():
     print(f"{RUN} is already trained")
 else:
-    assert cli_train.main(argv) == 0"""
+    assert start(cfg, run, preset="smoke") == 0"""
         ),
         new_code_cell(
             """\
@@ -77,12 +78,13 @@ display(Image(filename=str(RUN / "learning_curve.png")))"""
         ),
         new_markdown_cell(
             "## Evaluate on an untrained map\n\n"
-            "`eval.py --run RUN --map maps/test_1.yaml --render` runs the SPEC §8 protocol and "
+            "`eval.py --run RUN --map maps/test_1.yaml --render` runs the evaluation protocol "
+            "(§8 of docs/paper.md) and "
             "draws the first trials (green: success, red: collision, orange: timeout)."
         ),
         new_code_cell(
             """\
-from jaxnav import cli_eval
+from jaxnav.cli import eval as cli_eval  # what `python eval.py ...` runs
 
 trials, max_steps = (2, 40) if TINY else (30, 1500)
 out = RUN / "eval_test_1.json"
@@ -224,7 +226,8 @@ def maps_and_sensors() -> list:
     return [
         new_markdown_cell(
             "# Maps, the LiDAR and the information gain G\n\n"
-            "The eight maps of SPEC §9, one 684-beam scan drawn on a map with its 57 group "
+            "The eight maps of §9 of docs/paper.md, one 684-beam scan drawn on a map with its 57 "
+            "group "
             "minima (the observation), and the per-robot grid of known cells whose growth G "
             "drives the paper's reward (r = G/d + ...), through one episode."
         ),

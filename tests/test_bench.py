@@ -1,5 +1,6 @@
-"""Smoke tests of `python -m jaxnav.bench` (env, learner, soak, gpu): one JSON document on stdout
-with the expected fields and sane values (no timing thresholds: the machine may be shared)."""
+"""Smoke tests of `python -m jaxnav.bench` (the dispatcher; env, learner, soak, gpu, eval): one
+JSON document on stdout with the expected fields and sane values (no timing thresholds: the
+machine may be shared). `scaling` is tested in test_distributed.py."""
 
 import json
 import subprocess
@@ -9,6 +10,18 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def test_bench_help_lists_every_benchmark_with_one_line(capsys):
+    from jaxnav.bench.__main__ import BENCHMARKS, main
+
+    assert main(["--help"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    names = {"env", "learner", "eval", "gpu", "scaling", "soak"}
+    assert set(BENCHMARKS) == names
+    listed = [line.split()[0] for line in lines if line.startswith("  ")]
+    assert sorted(listed) == sorted(names)
+    assert main(["no-such-bench"]) == 2
 
 
 def test_bench_env_quick_prints_json_with_positive_jaxnav_numbers():
@@ -43,7 +56,7 @@ def test_bench_env_quick_prints_json_with_positive_jaxnav_numbers():
 def test_sac_update_flop_count_matches_hand_count():
     """Paper networks at B = 256: 2 B (3 A + A_i' + 10 C + 2 C_i') with A = 61*512 + 2*512^2 +
     512*4, A_i' = A - 61*512, C = 63*512 + 2*512^2 + 512, C_i' = C - 63*512."""
-    from jaxnav.bench import sac_update_flops
+    from jaxnav.bench.learner import sac_update_flops
 
     a, c = 61 * 512 + 2 * 512**2 + 512 * 4, 63 * 512 + 2 * 512**2 + 512
     hand = 2 * 256 * (3 * a + (a - 61 * 512) + 10 * c + 2 * (c - 63 * 512))
@@ -82,17 +95,16 @@ def test_bench_learner_quick_prints_json_with_headline_keys():
 
 def test_bench_soak_over_every_bundled_map_counts_no_violation(capfd):
     """`python -m jaxnav.bench soak`, tiny: every bundled map gets episodes, nothing is counted."""
-    from jaxnav import bench_soak
-    from jaxnav.bench import main
+    from jaxnav.bench import soak
 
-    argv = ["soak", "--robots", "32", "--robot-steps", "8192", "--switch-every", "1"]
-    main([*argv, "--no-progress"])  # exits (SystemExit 1) on any violation
+    argv = ["--robots", "32", "--robot-steps", "8192", "--switch-every", "1", "--no-progress"]
+    assert soak.main(argv) == 0  # 1 on any violation
     doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])  # fd-level stdout
     assert doc["bench"] == "soak" and doc["ok"] and doc["finite_final_state"]
     assert doc["robot_steps"] == 8192 and doc["steps_per_robot"] == 256
-    assert set(doc["violations"]) == set(bench_soak.VIOLATIONS)
+    assert set(doc["violations"]) == set(soak.VIOLATIONS)
     assert not any(doc["violations"].values())
-    stems = sorted(p.stem for p in bench_soak.bundled_maps())
+    stems = sorted(p.stem for p in soak.bundled_maps())
     assert len(stems) == 8 and sorted(doc["maps"]) == stems
     assert all(doc["episodes_per_map"][s] > 0 for s in stems), doc["episodes_per_map"]
     assert sum(doc["episodes"].values()) == sum(doc["episodes_per_map"].values())
@@ -105,7 +117,7 @@ def test_soak_violations_detects_each_broken_invariant():
     import jax.numpy as jnp
 
     from jaxnav import make_env
-    from jaxnav.bench_soak import VIOLATIONS, violations
+    from jaxnav.bench.soak import VIOLATIONS, violations
     from jaxnav.config import EnvConfig
 
     env, params = make_env([str(REPO / "maps" / "train_small.yaml")], EnvConfig())
@@ -130,9 +142,10 @@ def test_soak_violations_detects_each_broken_invariant():
 
 def test_bench_gpu_tiny_runs_both_parts(capfd):
     """`python -m jaxnav.bench gpu --tiny`: the accelerator check at CPU sizes stays working."""
-    from jaxnav.bench import main
+    from jaxnav.bench.gpu import main
 
-    main(["gpu", "--tiny", "--sizes", "16", "32", "--train-budget-s", "5", "--eval-trials", "4"])
+    argv = ["--tiny", "--sizes", "16", "32", "--train-budget-s", "5", "--eval-trials", "4"]
+    assert main(argv) == 0
     doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])
     assert doc["bench"] == "gpu" and doc["tiny"]
     assert sorted(doc["env"], key=int) == ["16", "32"]
@@ -150,9 +163,9 @@ def test_bench_gpu_tiny_runs_both_parts(capfd):
 def test_bench_eval_worst_case_runs_every_trial_to_the_timeout(capfd):
     """`python -m jaxnav.bench eval`, tiny: the standing-still actor makes every trial time out,
     so the timing is the protocol's worst case."""
-    from jaxnav.bench import main
+    from jaxnav.bench.eval import main
 
-    main(["eval", "--trials", "40", "--max-steps", "20", "--hidden", "16", "16"])
+    assert main(["--trials", "40", "--max-steps", "20", "--hidden", "16", "16"]) == 0
     doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])
     assert doc["bench"] == "eval" and doc["map"] == "test_3" and doc["trials"] == 40
     assert doc["all_trials_ran_to_the_timeout"] and doc["timeout_rate"] == 1.0

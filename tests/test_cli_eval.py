@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxnav.cli_eval import main, markdown_table, train_config_from_dict
+from jaxnav.cli.eval import main
+from jaxnav.config import config_to_dict, train_config_from_dict
+from jaxnav.run.evaluate import markdown_table
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -124,8 +126,8 @@ def small_run(tmp_path_factory, actor_params) -> Path:
 
     from jaxnav.agents import AgentConfig
     from jaxnav.checkpoint import Checkpointer
-    from jaxnav.cli_train import config_to_dict
-    from jaxnav.training import TrainConfig, make_train
+    from jaxnav.config import TrainConfig
+    from jaxnav.training import make_train
 
     cfg = TrainConfig(agent=AgentConfig(**AGENT), num_envs=2, buffer_size=32)
     run = tmp_path_factory.mktemp("runs") / "small"
@@ -150,9 +152,7 @@ def run_eval(argv: list[str], capsys) -> tuple[int, str, str]:
 def test_actor_and_run_on_a_slam_map_realistic_with_render_agree_and_repeat(
     tmp_path: Path, actor_npz: Path, small_run: Path, capsys, monkeypatch
 ) -> None:
-    import jaxnav.cli_eval
-
-    monkeypatch.setattr(jaxnav.cli_eval, "GIF_FRAMES", 8)  # a short animation is enough here
+    monkeypatch.setattr("jaxnav.run.evaluate.GIF_FRAMES", 8)  # a short animation is enough here
     yaml = slam_map(tmp_path)
     flags = ["--map", yaml, "--trials", 8, "--max-steps", 60, "--fidelity", "realistic"]
     flags += ["--seed", 5, "--render", "--render-trials", 4]
@@ -189,8 +189,9 @@ def test_actor_and_run_on_a_slam_map_realistic_with_render_agree_and_repeat(
 def test_run_defaults_to_its_training_maps_newest_checkpoint_and_run_eval_json(
     small_run: Path, actor_params, capsys
 ) -> None:
-    from jaxnav.cli_eval import Args, plan
+    from jaxnav.config import EvalConfig as Args
     from jaxnav.export import actor_layers
+    from jaxnav.run.evaluate import plan
 
     p = plan(Args(run=str(small_run)))
     assert [m.name for m in p.maps] == ["train_small"] and p.out == small_run / "eval.json"
@@ -205,10 +206,142 @@ def test_run_defaults_to_its_training_maps_newest_checkpoint_and_run_eval_json(
     assert not (small_run / "eval.json").exists()
 
 
+def _stored_arrays(step_dir: Path) -> list[str]:
+    """Keys of the arrays in a checkpoint step's `state` item (orbax's OCDBT database)."""
+    import tensorstore as ts
+
+    kv = ts.KvStore.open({"driver": "ocdbt", "base": f"file://{step_dir}/state/"}).result()
+    return sorted({k.decode().split("/")[0] for k in kv.list().result()})
+
+
+def _drop_replay(step_dir: Path) -> None:
+    """Delete every array of the replay buffer from a checkpoint step's `state` item."""
+    import tensorstore as ts
+
+    kv = ts.KvStore.open({"driver": "ocdbt", "base": f"file://{step_dir}/state/"}).result()
+    kv.delete_range(ts.KvStore.KeyRange("replay.", "replay/")).result()
+
+
+def _resign_manifest(step_dir: Path, edit) -> None:
+    """Apply `edit(manifest)` to a step's manifest and keep its own digest valid."""
+    from jaxnav.checkpoint import _json_digest
+
+    path = step_dir / "manifest" / "metadata"
+    manifest = json.loads(path.read_text())
+    edit(manifest)
+    manifest.pop("manifest_sha256")
+    manifest["manifest_sha256"] = _json_digest(manifest)
+    path.write_text(json.dumps(manifest))
+
+
+def test_actor_template_is_the_training_programs_actor() -> None:
+    """`actor_template` (the agent's init shapes) has the runner's actor_params structure, for
+    both algorithms, so the restore needs no training program."""
+    import jax
+
+    from jaxnav.agents import AgentConfig
+    from jaxnav.config import TrainConfig
+    from jaxnav.run.evaluate import actor_template
+    from jaxnav.training import make_train
+
+    for algo in ("sac", "td3"):
+        cfg = TrainConfig(agent=AgentConfig(algo=algo, **AGENT), num_envs=2, buffer_size=32)
+        trainer = make_train(cfg, maps=[ROOT / m for m in cfg.maps])
+        want = jax.eval_shape(trainer.init, jax.random.PRNGKey(0)).agent.actor_params
+        got = actor_template(cfg)
+        assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+        leaves = zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want), strict=True)
+        for g, w in leaves:
+            assert (g.shape, g.dtype) == (w.shape, w.dtype)
+
+
+def test_run_eval_reads_the_actor_alone_not_the_buffer_nor_the_training_program(
+    tmp_path: Path, small_run: Path, actor_params, capsys, monkeypatch
+) -> None:
+    """`eval.py --run` restores the actor without building the training program and without
+    reading the replay buffer: with the buffer's arrays deleted from the checkpoint and
+    `make_train` raising, it gives the same records and param_checksum as the intact run."""
+    from jaxnav.export import param_checksum
+
+    flags = ["--map", ROOT / "maps" / "train_small.yaml", "--trials", 4, "--max-steps", 40]
+    status, _, err = run_eval(["--run", small_run, *flags, "--out", tmp_path / "a.json"], capsys)
+    assert status == 0, err
+    intact = json.loads((tmp_path / "a.json").read_text())
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    step2 = run / "checkpoints" / "2"
+    assert "replay.obs" in _stored_arrays(step2)
+    _drop_replay(step2)
+    stored = _stored_arrays(step2)
+    assert not [k for k in stored if k.startswith("replay")]
+    assert "agent.actor_params.params.torso.hidden_0.kernel" in stored
+
+    def no_training_program(*args, **kwargs):
+        raise AssertionError("eval.py --run must not build the training program")
+
+    monkeypatch.setattr("jaxnav.training.make_train", no_training_program)
+    status, _, err = run_eval(["--run", run, *flags, "--out", tmp_path / "b.json"], capsys)
+    assert status == 0, err
+    damaged = json.loads((tmp_path / "b.json").read_text())
+    assert damaged["maps"] == intact["maps"]
+    source = damaged["provenance"]["source"]
+    assert source["checkpoint"] == 2 and source["skipped_checkpoints"] == []
+    assert source["checkpoint_metadata"] == {"iteration": 2}
+    assert source["param_checksum"] == intact["provenance"]["source"]["param_checksum"]
+    assert source["param_checksum"] == param_checksum(actor_params)
+
+
+def test_run_eval_checkpoint_errors_name_the_step(
+    tmp_path: Path, small_run: Path, actor_params, capsys
+) -> None:
+    """A corrupt actor in the newest step falls back to the one before (named in the
+    provenance); asked for by --checkpoint, or with no usable step left, or for another
+    network, it exits 2 naming the step folder and the field."""
+    from jaxnav.config import EvalConfig as Args
+    from jaxnav.export import actor_layers
+    from jaxnav.run.evaluate import plan
+
+    run = tmp_path / "run"
+    shutil.copytree(small_run, run)
+    step2 = run / "checkpoints" / "2"
+    manifest = json.loads((step2 / "manifest" / "metadata").read_text())
+    field = next(n for n in manifest["fields"] if n.startswith("agent.actor_params."))
+    _resign_manifest(step2, lambda m: m["fields"][field].update(sha256="0" * 64))
+
+    p = plan(Args(run=str(run)))
+    layers, _, _ = p.load_layers()
+    assert p.source["checkpoint"] == 1 and len(p.source["skipped_checkpoints"]) == 1
+    assert p.source["skipped_checkpoints"][0].startswith(str(step2.absolute()))
+    assert field in p.source["skipped_checkpoints"][0]
+    for (k, b), (k0, b0) in zip(layers, actor_layers(actor_params, "sac"), strict=True):
+        np.testing.assert_array_equal(k, k0)
+        np.testing.assert_array_equal(b, b0)
+
+    status, out, err = run_eval(["--run", run, "--checkpoint", 2], capsys)
+    assert status == 2 and out == "" and err.startswith("eval.py: error: --run: ")
+    assert "no usable checkpoint" in err and str(step2.absolute()) in err and field in err
+
+    step1 = run / "checkpoints" / "1"
+    _resign_manifest(step1, lambda m: m["fields"][field].update(sha256="0" * 64))
+    status, _, err = run_eval(["--run", run], capsys)
+    assert status == 2 and "no usable checkpoint" in err
+    assert str(step1.absolute()) in err and str(step2.absolute()) in err
+
+    doc = json.loads((small_run / "config.json").read_text())
+    doc["train"]["agent"]["hidden"] = [64, 64]
+    other = tmp_path / "other"
+    shutil.copytree(small_run, other)
+    (other / "config.json").write_text(json.dumps(doc))
+    status, _, err = run_eval(["--run", other], capsys)
+    assert status == 2 and "does not fit the run (different config?)" in err
+    assert "agent.actor_params.params.torso.hidden_0.kernel" in err
+    assert not (run / "eval.json").exists() and not (other / "eval.json").exists()
+
+
 def fake_run(folder: Path) -> Path:
     """A run folder with a valid config.json (smoke-sized) and an empty checkpoints/."""
-    from jaxnav.cli_train import config_to_dict
-    from jaxnav.training import TrainConfig
+    from jaxnav.config import TrainConfig
 
     folder.mkdir(parents=True)
     (folder / "config.json").write_text(json.dumps({"train": config_to_dict(TrainConfig())}))
@@ -218,9 +351,13 @@ def fake_run(folder: Path) -> Path:
 
 def test_train_config_round_trips_through_config_json() -> None:
     from jaxnav.agents import AgentConfig
-    from jaxnav.cli_train import config_to_dict
-    from jaxnav.config import EnvConfig, fidelity_config, reward_constants
-    from jaxnav.training import TrainConfig
+    from jaxnav.config import (
+        ConfigError,
+        EnvConfig,
+        TrainConfig,
+        fidelity_config,
+        reward_constants,
+    )
 
     env = fidelity_config(
         "realistic", EnvConfig(reward="hu", reward_constants=reward_constants(c_d=2))
@@ -228,9 +365,7 @@ def test_train_config_round_trips_through_config_json() -> None:
     cfg = TrainConfig(env=env, agent=AgentConfig(algo="td3", hidden=(8, 8)), maps=("a.yaml",))
     doc = json.loads(json.dumps(config_to_dict(cfg)))
     assert train_config_from_dict(doc) == cfg
-    from jaxnav.cli_train import UsageError
-
-    with pytest.raises(UsageError, match="unknown fields"):
+    with pytest.raises(ConfigError, match="unknown fields"):
         train_config_from_dict({**doc, "bogus": 1})
 
 
@@ -302,7 +437,7 @@ def test_markdown_table_formats_missing_means() -> None:
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory) -> Path:
     """`python train.py --preset smoke` with the smallest budget (2 iterations, 2 checkpoints)."""
-    from jaxnav.cli_train import main as train_main
+    from jaxnav.cli.train import main as train_main
 
     run = tmp_path_factory.mktemp("runs") / "smoke"
     flags = ["--preset", "smoke", "--total-steps", "16", "--log-every", "1"]
@@ -360,8 +495,9 @@ def test_a_run_on_procedural_maps_at_realistic_fidelity_evaluates_the_same_way(
 ) -> None:
     """train.py's --maps takes procedural specs and --fidelity picks the training simulator;
     eval.py --run rebuilds the procedural maps from config.json."""
-    from jaxnav.cli_eval import Args, plan
-    from jaxnav.cli_train import main as train_main
+    from jaxnav.cli.train import main as train_main
+    from jaxnav.config import EvalConfig as Args
+    from jaxnav.run.evaluate import plan
 
     run = tmp_path / "run"
     flags = ["--preset", "smoke", "--total-steps", "16", "--eval-trials", "2", "--out", str(run)]

@@ -31,15 +31,18 @@ FLAGS += ["--checkpoint-every", str(INTERVAL), "--total-steps", "480", "--eval-t
 ITERATIONS = [str(i) for i in range(10, 61, 10)]
 
 
-def launch(run: Path, *flags: str, fault: str | None = None, log: str = "log") -> subprocess.Popen:
-    """Start train.py with FLAGS writing `run`; stdout/stderr go to files beside the run."""
+def launch(
+    run: Path, *flags: str, fault: str | None = None, log: str = "log", bare: bool = False
+) -> subprocess.Popen:
+    """Start train.py with FLAGS (only `flags` if `bare`) writing `run`; stdout/stderr go to
+    files beside the run."""
     env = dict(os.environ)
     env.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
     env.pop("JAXNAV_FAULT", None)
     if fault:
         env["JAXNAV_FAULT"] = fault
         env["JAXNAV_FAULT_MARKER"] = str(run.parent / f"{log}.paused")
-    cmd = [sys.executable, str(ROOT / "train.py"), *FLAGS, *flags]
+    cmd = [sys.executable, str(ROOT / "train.py"), *([] if bare else FLAGS), *flags]
     if "--resume" not in flags:
         cmd += ["--out", str(run)]
     out = (run.parent / f"{log}.out").open("w")
@@ -182,15 +185,18 @@ def test_sigkill_before_the_first_checkpoint(reference, tmp_path: Path) -> None:
     assert_same_as_reference(run, reference)
 
 
-@pytest.mark.slow
-def test_sigkill_right_after_a_checkpoint(reference, tmp_path: Path) -> None:
+def test_sigkill_right_after_a_checkpoint_resumes_from_the_folder_alone(
+    reference, tmp_path: Path
+) -> None:
+    """A run trained with non-default flags carries them in its config.json: `--resume RUN`
+    alone finishes it exactly."""
     run = tmp_path / "run"
     proc = launch(run, fault="pause-after-chunk:20")  # paused just after checkpoint 20 is done
     wait_paused(proc, run)
     assert steps(run) == [20] and not list((run / "checkpoints").glob("*tmp*"))
     kill(proc)
 
-    out, _ = finish(launch(run, "--resume", str(run), log="resume"), run, "resume")
+    out, _ = finish(launch(run, "--resume", str(run), log="resume", bare=True), run, "resume")
     assert resumed_at(out, run) == 20
     assert_same_as_reference(run, reference)
 
@@ -208,7 +214,7 @@ def copy_of(reference: dict, tmp_path: Path) -> Path:
 def test_corrupt_newest_checkpoint_is_named_and_the_previous_one_used(
     reference, tmp_path: Path, capsys
 ) -> None:
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     run = copy_of(reference, tmp_path)
     (run / "summary.json").unlink()
@@ -239,14 +245,17 @@ def test_corrupt_newest_checkpoint_is_named_and_the_previous_one_used(
         (lambda c: c.update(run_format=99), [], "run_format (run 99, now 1)"),
         (None, ["--hidden", "16", "16"], "agent.hidden (run [32, 32], now [16, 16])"),
         (None, ["--algo", "td3"], "agent.algo (run sac, now td3)"),
-        (lambda c: c["train"]["env"].update(max_steps=1), [], "env.max_steps (run 1, now"),
+        (None, ["--env.max-steps", "7"], "env.max_steps (run 500, now 7)"),
+        (None, ["--agent.critic-lr", "1e-4"], "agent.critic_lr (run 0.0003, now 0.0001)"),
+        (None, ["--log-every", "20"], "run.log_every (run 10, now 20)"),
+        (None, ["--total-steps", "240"], "total_steps (run 480, now 240: the budget may only"),
     ],
-    ids=["version", "format", "hidden", "algo", "env"],
+    ids=["version", "format", "hidden", "algo", "env", "agent", "run", "budget"],
 )
 def test_resume_refuses_an_incompatible_run_folder(
     reference, tmp_path: Path, capsys, edit, flags, message
 ) -> None:
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     run = copy_of(reference, tmp_path)
     config = json.loads((run / "config.json").read_text())
@@ -261,17 +270,31 @@ def test_resume_refuses_an_incompatible_run_folder(
 
 
 def test_unreadable_config_refuses_resume(reference, tmp_path: Path, capsys) -> None:
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     run = copy_of(reference, tmp_path)
     (run / "config.json").write_text('{"train": ')
     assert main([*FLAGS, "--resume", str(run)]) == 2
-    assert "config.json is unreadable" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "cannot resume" in err and "config.json is unreadable" in err, err
+
+
+def test_resume_takes_the_settings_of_the_folder_and_a_larger_budget(
+    reference, tmp_path: Path
+) -> None:
+    """Only --total-steps / --total-episodes may be given beside --resume; the rest comes from
+    config.json, as it was trained (non-default flags included)."""
+    from jaxnav.cli.train import parse
+
+    args = parse(["--resume", str(reference["run"]), "--total-steps", "960"])
+    assert args.preset == "smoke" and args.resume == str(reference["run"])
+    assert args.train.total_steps == 960 and args.train.warmup_steps == 64
+    assert args.run.log_every == 10 and args.run.checkpoint_every == INTERVAL
 
 
 @pytest.mark.parametrize("where", ["file-in-the-way", "file-as-parent", "read-only-folder"])
 def test_unwritable_run_folder_fails_before_compiling(tmp_path: Path, capsys, where) -> None:
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     blocker = tmp_path / "blocker"
     if where == "read-only-folder":
@@ -302,7 +325,7 @@ def test_unwritable_run_folder_fails_before_compiling(tmp_path: Path, capsys, wh
 def test_a_run_too_big_for_memory_is_refused_before_allocating(
     tmp_path: Path, capsys, flags, hint
 ) -> None:
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     run = tmp_path / "run"
     assert main(["--preset", "smoke", *flags, "--out", str(run)]) == 2
@@ -312,14 +335,14 @@ def test_a_run_too_big_for_memory_is_refused_before_allocating(
 
 
 def test_a_buffer_beyond_the_index_range_is_a_usage_error(tmp_path: Path, capsys) -> None:
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     assert main(["--preset", "smoke", "--buffer-size", str(10**13)]) == 2
     assert "int32 index range" in capsys.readouterr().err
 
 
 def test_out_and_resume_must_agree(tmp_path: Path, capsys) -> None:
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     flags = ["--preset", "smoke", "--out", str(tmp_path / "a"), "--resume", str(tmp_path / "b")]
     assert main(flags) == 2

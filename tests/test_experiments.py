@@ -1,9 +1,9 @@
 """`python -m jaxnav.experiments paper`: the tiny sweep end to end, skipping and resuming.
 
 The sweep runs once per module (SAC x {ours, hu} at the `tiny` scale) in a subprocess, with
-`experiments.FAST_COMPILE_FLAGS` (compiling dominates a tiny run; XLA_FLAGS must be set before
-JAX starts) and the tests' persistent compilation cache, which later subprocesses with the same
-settings (and the notebooks' test) reuse.
+`experiments.runner.FAST_COMPILE_FLAGS` (compiling dominates a tiny run; XLA_FLAGS must be set
+before JAX starts) and the tests' persistent compilation cache, which later subprocesses with the
+same settings (and the notebooks' test) reuse.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import jax
 import pytest
 
 from jaxnav import experiments as ex
+from jaxnav.experiments import protocol, runner, tables
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEP = ["paper", "--scale", "tiny", "--algos", "sac", "--rewards", "ours", "hu"]
@@ -28,7 +29,7 @@ def fast_env() -> dict[str, str]:
     """Environment of a tiny subprocess: low XLA optimisation, the tests' compilation cache."""
     env = dict(os.environ)
     have = env.get("XLA_FLAGS", "").split()
-    env["XLA_FLAGS"] = " ".join([*have, *(f for f in ex.FAST_COMPILE_FLAGS if f not in have)])
+    env["XLA_FLAGS"] = " ".join([*have, *(f for f in runner.FAST_COMPILE_FLAGS if f not in have)])
     env["JAX_COMPILATION_CACHE_DIR"] = str(jax.config.jax_compilation_cache_dir or "")
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
     env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
@@ -83,7 +84,7 @@ def test_tiny_sweep_writes_tables_results_and_figure(sweep):
             assert cell["trials"] == ex.SCALES["tiny"].test_trials
         sig = row["significance"]
         assert sig["next_best"] == "sac-hu" and isinstance(sig["overlap"], bool)
-        assert row["paper"]["sac-ours"] == ex.PAPER["sac"][row["map"]]["ours"]
+        assert row["paper"]["sac-ours"] == protocol.PAPER["sac"][row["map"]]["ours"]
     assert set(doc["significance"]["table4"]) == set(ex.TEST_MAPS)
     assert set(doc["significance"]["table5"]) == set(ex.SIM2SIM_MAPS)
     md = (out / "tables.md").read_text()
@@ -96,13 +97,12 @@ def test_tiny_sweep_writes_tables_results_and_figure(sweep):
 
 def test_second_run_skips_every_combination(sweep, monkeypatch):
     out, _ = sweep
-    from jaxnav import cli_eval, cli_train
 
-    def refuse(argv=None):
-        raise AssertionError(f"nothing should run again, got {argv}")
+    def refuse(*args):
+        raise AssertionError(f"nothing should run again, got {args}")
 
-    monkeypatch.setattr(cli_train, "main", refuse)
-    monkeypatch.setattr(cli_eval, "main", refuse)
+    monkeypatch.setattr(runner, "train_combo", refuse)
+    monkeypatch.setattr(runner, "evaluate_combo", refuse)
     before = {n: (out / n / "eval_test.json").stat().st_mtime_ns for n in COMBOS}
     assert ex.main([*SWEEP, "--out", str(out), "--quiet"]) == 0
     doc = json.loads((out / "results.json").read_text())
@@ -131,29 +131,28 @@ def test_combination_interrupted_after_training_is_only_evaluated(sweep):
 
 def test_run_folder_with_checkpoint_but_no_summary_is_resumed(sweep, monkeypatch):
     out, _ = sweep
-    from jaxnav import cli_eval, cli_train
+    import jaxnav.run.loop
 
     run = out / "sac-ours-seed0"
     summary = (run / "summary.json").read_text()
     calls = []
 
-    def fake_train(argv):  # stands in for the resumed run (it would only redo the summary)
-        calls.append(argv)
+    def fake_start(cfg, run_cfg, **kwargs):  # stands in for the resumed run (redoes the summary)
+        calls.append((cfg, run_cfg, kwargs))
         (run / "summary.json").write_text(summary)
         return 0
 
-    def refuse(argv=None):
-        raise AssertionError(f"the evaluations are done, got {argv}")
+    def refuse(*args):
+        raise AssertionError(f"the evaluations are done, got {args}")
 
-    monkeypatch.setattr(cli_train, "main", fake_train)
-    monkeypatch.setattr(cli_eval, "main", refuse)
+    monkeypatch.setattr(jaxnav.run.loop, "start", fake_start)
+    monkeypatch.setattr(runner, "evaluate_combo", refuse)
     (run / "summary.json").unlink()
     assert ex.main([*SWEEP, "--out", str(out), "--quiet"]) == 0
-    assert len(calls) == 1 and calls[0][-2:] == ["--resume", str(run)]
-    assert (
-        calls[0][:-2]
-        == ex.train_argv(ex.Combo("sac", "ours", 0, run), ex.SCALES["tiny"], False)[:-2]
-    )
+    assert len(calls) == 1 and calls[0][2]["resume"] == run
+    # The resumed run continues with the configs its config.json recorded.
+    trained, _ = ex.train_configs(ex.Combo("sac", "ours", 0, run), ex.SCALES["tiny"])
+    assert calls[0][0] == trained and calls[0][1].out is None
     log = json.loads((out / "results.json").read_text())["log"]
     assert log["sac-ours-seed0"]["train"] == "resumed"
     assert log["sac-hu-seed0"]["train"] == "skipped"
@@ -170,45 +169,44 @@ def _rec(k: int, n: int) -> dict:
 
 
 def test_pooled_and_compare_mark_disjoint_intervals():
-    a = ex.pooled([{**_rec(90, 100), "success_rate": 0.9}, {**_rec(95, 100), "success_rate": 0.95}])
+    a = tables.pooled(
+        [{**_rec(90, 100), "success_rate": 0.9}, {**_rec(95, 100), "success_rate": 0.95}]
+    )
     assert a["trials"] == 200 and a["successes"] == 185 and a["per_seed"] == [0.9, 0.95]
     lo, hi = a["ci"]["0.95"]
     assert lo < 185 / 200 < hi
-    b = ex.pooled([{**_rec(100, 200), "success_rate": 0.5}])
-    c = ex.pooled([{**_rec(20, 200), "success_rate": 0.1}])
-    s = ex.compare({"sac-hu": b, "sac-grando": c, "sac-ours": a}, "sac-ours")
+    b = tables.pooled([{**_rec(100, 200), "success_rate": 0.5}])
+    c = tables.pooled([{**_rec(20, 200), "success_rate": 0.1}])
+    s = tables.compare({"sac-hu": b, "sac-grando": c, "sac-ours": a}, "sac-ours")
     assert s["next_best"] == "sac-hu" and not s["overlap"] and s["significant"] and s["ours_better"]
-    close = ex.pooled([{**_rec(180, 200), "success_rate": 0.9}])
-    assert ex.compare({"sac-hu": close, "sac-ours": a}, "sac-ours")["overlap"]
-    assert ex.compare({"sac-hu": b}, "sac-ours") is None
-    assert ex.compare({"sac-ours": a, "sac-hu": None}, "sac-ours") is None
+    close = tables.pooled([{**_rec(180, 200), "success_rate": 0.9}])
+    assert tables.compare({"sac-hu": close, "sac-ours": a}, "sac-ours")["overlap"]
+    assert tables.compare({"sac-hu": b}, "sac-ours") is None
+    assert tables.compare({"sac-ours": a, "sac-hu": None}, "sac-ours") is None
 
 
 def test_train_state_and_eval_done(tmp_path):
     c = ex.Combo("td3", "grando", 1, tmp_path / "td3-grando-seed1")
-    assert c.name == "td3-grando-seed1" and ex.train_state(c) == "new"
+    assert c.name == "td3-grando-seed1" and runner.train_state(c) == "new"
     (c.run_dir / "checkpoints" / "tmp").mkdir(parents=True)
-    assert ex.train_state(c) == "new"  # no finished checkpoint step
+    assert runner.train_state(c) == "new"  # no finished checkpoint step
     (c.run_dir / "checkpoints" / "24").mkdir()
-    assert ex.train_state(c) == "resume"
+    assert runner.train_state(c) == "resume"
     (c.run_dir / "summary.json").write_text("{}")
-    assert ex.train_state(c) == "done"
+    assert runner.train_state(c) == "done"
     maps = {s: {"trials": 3} for s in ex.TEST_MAPS}
     c.test_json.write_text(json.dumps({"maps": maps}))
-    assert ex.eval_done(c.test_json, ex.TEST_MAPS, 3)
-    assert not ex.eval_done(c.test_json, ex.TEST_MAPS, 5)  # another scale's trial count
-    assert not ex.eval_done(c.sim2sim_json, ex.SIM2SIM_MAPS, 3)
-    resume = ex.train_argv(c, ex.SCALES["full"], resume=True)
-    assert resume[-2:] == ["--resume", str(c.run_dir)] and "--out" not in resume
-    assert resume[resume.index("--map-schedule") + 1] == "global"
-    assert ex.train_argv(c, ex.SCALES["quick"], resume=False)[-2:] == ["--out", str(c.run_dir)]
-    # a resume passes the training maps exactly as the run's config.json names them
-    absolute = [str(ex.MAPS_DIR / f"{s}.yaml") for s in ex.TRAIN_MAPS]
-    (c.run_dir / "config.json").write_text(json.dumps({"train": {"maps": absolute}}))
-    argv = ex.train_argv(c, ex.SCALES["tiny"], resume=True)
-    assert argv[argv.index("--maps") + 1 : argv.index("--maps") + 4] == absolute
-    ev = ex.eval_argv(c, ex.SCALES["full"], "sim2sim")
-    assert ev[ev.index("--fidelity") + 1] == "realistic" and ev[ev.index("--trials") + 1] == "200"
+    assert runner.eval_done(c.test_json, ex.TEST_MAPS, 3)
+    assert not runner.eval_done(c.test_json, ex.TEST_MAPS, 5)  # another scale's trial count
+    assert not runner.eval_done(c.sim2sim_json, ex.SIM2SIM_MAPS, 3)
+    full, run = ex.train_configs(c, ex.SCALES["full"])
+    assert (full.agent.algo, full.env.reward, full.seed) == ("td3", "grando", 1)
+    assert full.env.map_schedule == "global" and full.agent.hidden == (512, 512, 512)
+    assert run.out == str(c.run_dir) and run.eval_trials == ex.SCALES["full"].train_eval_trials
+    assert [Path(m).stem for m in full.maps] == list(ex.TRAIN_MAPS)
+    tiny, tiny_run = ex.train_configs(c, ex.SCALES["tiny"])
+    assert (tiny.num_envs, tiny.total_steps, tiny.agent.hidden) == (4, 96, (16, 16))
+    assert (tiny_run.log_every, tiny_run.checkpoint_every) == (8, 24)
 
 
 def test_return_curve_weighs_rows_by_episodes(tmp_path):
@@ -220,7 +218,7 @@ def test_return_curve_weighs_rows_by_episodes(tmp_path):
         "3,4,3,0.0\n"
         "4,14,10,1.0\n"
     )
-    x, y = ex.return_curve(csv, window=5)
+    x, y = tables.return_curve(csv, window=5)
     assert x.tolist() == [1, 4, 14]
     assert y.tolist() == pytest.approx([10.0, 10.0 / 4, 1.0])  # rows within 5 episodes
 

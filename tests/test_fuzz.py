@@ -268,6 +268,14 @@ TRAIN_FLAGS = {
     "--num-processes": ["0", "-2", "x"],
     "--process-id": ["-1", "5"],
     "--light-checkpoints": [None],
+    "--env.max-range": ["10", "0", "-1", "nan", "x"],
+    "--env.goal-radius": ["0.3", "0", "inf"],
+    "--agent.critic-lr": ["1e-4", "0", "-1", "nan"],
+    "--agent.gamma": ["0.99", "1.5", "nan"],
+    "--agent.tau": ["0.005", "2"],
+    "--env.reward-constants.r-arrive": ["120", "nan", "x"],
+    "--env.reward-constants.c-d": ["3"],
+    "--resume": ["no_such_run"],
     "--bogus-flag": ["1", None],
     "-x": [None],
 }
@@ -332,7 +340,8 @@ def cli_sandbox(tmp_path_factory, valid_actor):
 
 @given(argv=argv_for(TRAIN_FLAGS))
 def test_fuzz_train_flags_fail_cleanly_before_compiling(cli_sandbox, argv: list[str]) -> None:
-    import jaxnav.cli_train as cli_train
+    import jaxnav.cli.train as cli_train
+    import jaxnav.run.loop as run_loop
 
     folder = cli_sandbox
     before = set(_files_under(folder))
@@ -346,7 +355,7 @@ def test_fuzz_train_flags_fail_cleanly_before_compiling(cli_sandbox, argv: list[
         return 0
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli_train, "train", fake_train)
+        mp.setattr(run_loop, "train", fake_train)
         status = _run_cli(cli_train.main, argv)
     assert status in (0, 2), (argv, status)
     assert bool(reached) == (status == 0 and "--help" not in argv), (argv, status)
@@ -355,16 +364,17 @@ def test_fuzz_train_flags_fail_cleanly_before_compiling(cli_sandbox, argv: list[
 
 @given(argv=argv_for(EVAL_FLAGS))
 def test_fuzz_eval_flags_fail_cleanly_before_compiling(cli_sandbox, argv: list[str]) -> None:
-    import jaxnav.cli_eval as cli_eval
+    import jaxnav.cli.eval as cli_eval
+    import jaxnav.run.evaluate as run_evaluate
 
     folder = cli_sandbox
     before = set(_files_under(folder))
     reached = []
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(cli_eval, "evaluate", lambda p: reached.append(p) or {"maps": {}})
+        mp.setattr(run_evaluate, "evaluate", lambda p: reached.append(p) or {"maps": {}})
         status = _run_cli(cli_eval.main, argv)
     assert status in (0, 2), (argv, status)
     assert bool(reached) == (status == 0), (argv, status)
     assert set(_files_under(folder)) == before, f"{argv} left files behind"
     for p in reached:
-        assert p.args.trials >= 1 and p.maps and math.isfinite(p.env_cfg.max_range)
+        assert p.cfg.trials >= 1 and p.maps and math.isfinite(p.env_cfg.max_range)

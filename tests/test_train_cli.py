@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -87,7 +88,9 @@ def test_smoke_run_writes_the_run_folder_and_resume_and_rerun_are_exact(tmp_path
 @pytest.mark.parametrize(
     "flags, message",
     [
-        (["--reward", "nope"], "--reward 'nope'"),
+        (["--reward", "nope"], "--env.reward 'nope'"),
+        (["--env.reward-constants.c-d", "3"], "reward 'ours' has no constant 'c_d'"),
+        (["--preset", "nope"], "--preset 'nope'"),
         (["--batch-size", "5000", "--buffer-size", "1000"], "batch_size"),
         (["--num-envs", "0"], "num_envs"),
         (["--maps", "maps/missing.yaml"], "maps/missing.yaml: field 'file'"),
@@ -109,17 +112,44 @@ def test_bad_flags_fail_before_compiling(tmp_path: Path, flags, message: str) ->
     [
         ([], 3),  # the default preset's choice (README "Training results")
         (["--delayed-horizon", "10"], 10),
-        (["--preset", "paper"], 10),  # SPEC §7
+        (["--preset", "paper"], 10),  # §7
         (["--preset", "smoke", "--delayed-horizon", "3"], 3),
     ],
 )
 def test_delayed_horizon_comes_from_the_flag_or_the_preset(flags, horizon: int) -> None:
-    import tyro
+    from jaxnav.cli.train import parse
 
-    from jaxnav.cli_train import Args, build_config, resolve_run_options
+    assert parse(flags).train.delayed_horizon == horizon
 
-    cfg = build_config(resolve_run_options(tyro.cli(Args, args=flags)))
-    assert cfg.delayed_horizon == horizon
+
+def test_every_setting_is_a_flag_that_reaches_config_json(tmp_path: Path) -> None:
+    """Nested env / agent / reward flags land in the run folder's config.json."""
+    run = tmp_path / "run"
+    train(
+        "--preset", "smoke", "--env.max-range", "10", "--agent.critic-lr", "1e-4",
+        "--agent.gamma", "0.95", "--env.reward-constants.r-arrive", "120", "--total-steps",
+        "80", "--warmup-steps", "80", *NO_FINAL_EVAL, "--out", str(run),
+    )
+    config = json.loads((run / "config.json").read_text())
+    env, agent = config["train"]["env"], config["train"]["agent"]
+    assert env["max_range"] == 10.0 and agent["critic_lr"] == 1e-4 and agent["gamma"] == 0.95
+    assert env["reward_constants"]["r_arrive"] == 120.0
+    assert config["preset"] == "smoke" and config["run"]["eval_trials"] == 0
+
+
+def test_help_shows_the_chosen_presets_values_and_no_measurements() -> None:
+    from jaxnav.cli.train import parse
+
+    for preset, num_envs in (("smoke", 8), ("default", 32), ("paper", 64)):
+        proc = train("--preset", preset, "--help")
+        text = " ".join(proc.stdout.replace("│", " ").split())  # without tyro's box lines
+        assert f"--num-envs INT Robots stepping in lockstep. (default: {num_envs})" in text
+        for flag in ("--env.max-range", "--agent.critic-lr", "--agent.gamma", "--agent.tau",
+                     "--env.reward-constants.r-arrive", "--agent.exploration-noise",
+                     "--env.radius", "--resume", "--out"):
+            assert flag in text, flag
+        assert "SPEC" not in text and not re.search(r"\d %|\d%", text), "a measurement in help"
+    assert parse(["--preset", "paper"]).train.agent.hidden == (512, 512, 512)
 
 
 def test_a_broken_map_file_is_named_and_leaves_no_run_folder(tmp_path: Path) -> None:
@@ -147,7 +177,7 @@ def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(
 
     from jaxnav import rewards
     from jaxnav.checkpoint import Checkpointer
-    from jaxnav.cli_train import main
+    from jaxnav.cli.train import main
 
     rewards.register_reward(
         "nan_for_test",

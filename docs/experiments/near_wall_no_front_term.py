@@ -1,24 +1,26 @@
-"""Experiment: the default train.py with `ours` minus its forward-clearance term (G/d + v - |w|).
+"""Experiment: the default preset with `ours` minus its forward-clearance term (G/d + v - |w|).
 
     python docs/experiments/near_wall_no_front_term.py /tmp/runs/nofront
     python eval.py --actor /tmp/runs/nofront/actor.npz --map maps/train_small.yaml \
         --map maps/train_medium.yaml --map maps/train_large.yaml --trials 200
 
-Result in README (measured
-with the horizon-10 preset of the time: add `--delayed-horizon 10` to repeat it).
+A reward of one's own: registered under a new name, then trained through the Python API with
+every other setting of the default preset. Results in docs/results.md (measured with the
+horizon-10 preset of the time: pass `delayed_horizon=10` to repeat them).
 """
 
 import sys
 
 import jax.numpy as jnp
 
-import jaxnav.cli_train as T
 from jaxnav import rewards as R
+from jaxnav.config import PRESETS
+from jaxnav.run.loop import start
 
 
 def ours_nofront(inputs, c):
     d = jnp.maximum(inputs.distance, R.D_EPS)
-    otherwise = inputs.gain / d + R._speed_term(inputs)
+    otherwise = inputs.gain / d + inputs.v - jnp.abs(inputs.omega)
     return R.outcome_reward(
         inputs,
         otherwise,
@@ -35,4 +37,6 @@ R.register_reward(
     timeout_is_terminal=OURS.timeout_is_terminal,
     constants={k: OURS.constants[k] for k in ("r_arrive", "r_collision", "r_timeout")},
 )
-sys.exit(T.main(["--reward", "ours_nofront", "--out", sys.argv[1], "--eval-trials", "0"]))
+default = PRESETS["default"]
+cfg = default.train.replace(env=default.train.env.replace(reward="ours_nofront"))
+sys.exit(start(cfg, default.run.replace(out=sys.argv[1], eval_trials=0), preset="default"))

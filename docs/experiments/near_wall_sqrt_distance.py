@@ -1,4 +1,4 @@
-"""Experiment: the default train.py with the goal distance observed as sqrt(min(d, 20) / 20)
+"""Experiment: the default preset with the goal distance observed as sqrt(min(d, 20) / 20)
 (more resolution near the goal) instead of min(d, 20) / 20, and with `--lidar-too` the 57 LiDAR
 minima as their square roots as well (more resolution near walls); evaluated at the end of the
 same process (an exported actor.npz would be fed the unchanged observation by eval.py).
@@ -6,19 +6,22 @@ same process (an exported actor.npz would be fed the unchanged observation by ev
     python docs/experiments/near_wall_sqrt_distance.py /tmp/runs/sqrtd [--seed 1]
     python docs/experiments/near_wall_sqrt_distance.py /tmp/runs/sqrtall --lidar-too
 
-Results in README. (They were measured with the horizon-10 preset of the time: add
-`--delayed-horizon 10` to repeat them.)
+Another observation is no setting, so this replaces the env's `_observe` before training
+through the Python API. Results in docs/results.md (measured with the horizon-10 preset of the
+time: pass `delayed_horizon=10` to repeat them).
 """
 
 import sys
 
 import jax.numpy as jnp
 
-import jaxnav.cli_train as T
 from jaxnav import env as E
+from jaxnav.config import PRESETS
+from jaxnav.run.loop import start
 from jaxnav.sim.kinematics import wrap_angle
 
 LIDAR_TOO = "--lidar-too" in sys.argv
+SEED = int(sys.argv[sys.argv.index("--seed") + 1]) if "--seed" in sys.argv else 0
 
 
 def _observe(self, pose, goal, velocity, lidar_min, params):
@@ -40,5 +43,5 @@ def _observe(self, pose, goal, velocity, lidar_min, params):
 
 
 E.NavEnv._observe = _observe
-argv = [a for a in sys.argv[2:] if a != "--lidar-too"]
-sys.exit(T.main(["--out", sys.argv[1], *argv]))
+default = PRESETS["default"]
+sys.exit(start(default.train.replace(seed=SEED), default.run.replace(out=sys.argv[1])))

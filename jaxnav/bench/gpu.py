@@ -1,20 +1,23 @@
-"""`python -m jaxnav.bench gpu`: the accelerator check, one script of at most about 5 minutes.
+"""Accelerator check: env robot-steps/s up to 65 536 robots, time to 90 % on test_1.
+
+One script of at most about 5 minutes.
 
 Part 1, the simulator: robot-steps/s of the full step (LiDAR, G, reward, auto-reset; uniform
 random actions) on `test_1` for N = 1 024, 4 096, 16 384 and 65 536 robots (the env benchmark's
 timed scan, best of a few calls).
 
-Part 2, learning: `train.py --preset gpu` (SAC, `ours`, the three training maps) from scratch,
-evaluating the deterministic actor on `test_1` (the protocol of SPEC §8 with `--eval-trials`
-trials over its 15 pairs) every `--eval-every-s` seconds of training, until it reaches
-`--target` success (90 %) or the time budget runs out. It reports the wall-clock to the target
+Part 2, learning: the `gpu` preset of `jaxnav.config.PRESETS` (SAC, `ours`, the three training
+maps; what `train.py --preset gpu` trains) from scratch, evaluating the deterministic actor on
+`test_1` (the protocol of §8 with `--eval-trials` trials over its 15 pairs) every
+`--eval-every-s` seconds of training, until it reaches `--target` success (90 %) or the time
+budget runs out. It reports the wall-clock to the target
 (from the start of part 2, compiles included), or the best success and when it was seen, plus
 the evaluation curve and training throughput. The budget is checked between training chunks, so
 the first compile and the last evaluation can overrun it.
 
-`--tiny` shrinks both parts to CPU sizes (N = 16, 64; the smoke preset for about 20 s) so that
-CI keeps the script working; its numbers mean nothing. One JSON document, the last line on
-stdout.
+`--tiny` shrinks both parts to CPU sizes (N = 16, 64; the smoke preset's learner on the three
+training maps for about 20 s) so that CI keeps the script working; its numbers mean nothing. One
+JSON document, the last line on stdout.
 
     python -m jaxnav.bench gpu                   # on an accelerator: <= ~5 minutes
     python -m jaxnav.bench gpu --tiny            # CPU smoke test (~1 minute, mostly compiling)
@@ -24,26 +27,28 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
 
-from jaxnav.experiments import TRAIN_MAPS  # the sweep's training maps
+import jaxnav
+from jaxnav.bench.common import log, parser, print_document, provenance
+from jaxnav.bench.env import auto_steps, jaxnav_runner, measure
+from jaxnav.config import PRESETS, TRAIN_MAPS, EnvConfig, TrainConfig
+from jaxnav.distributed import to_local
+from jaxnav.evaluation import Evaluator
 from jaxnav.mapgen import MAPS_DIR
+from jaxnav.training import iterations_for, make_train
 
 EVAL_MAP = "test_1"
 SIZES = (1024, 4096, 16384, 65536)
 TINY_SIZES = (16, 64)
 
 
-def add_parser(sub) -> None:
-    """Register the `gpu` sub-command on the bench's sub-parsers."""
-    p = sub.add_parser(
-        "gpu",
-        help="accelerator check: env robot-steps/s up to 65 536 robots, then time to 90%% "
-        "success on test_1 with the gpu preset",
-        description=__doc__.split("\n\n")[0],
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The `gpu` benchmark's flags."""
+    p = parser("gpu", __doc__)
     p.add_argument(
         "--tiny", action="store_true",
         help="CPU smoke sizes (N = 16, 64; smoke preset, 20 s of training): keeps it working in CI",
@@ -67,6 +72,7 @@ def add_parser(sub) -> None:
         help="trials per evaluation, cycling test_1's 15 pairs (default 60; --tiny 15)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="training seed (%(default)s)")
+    return p
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -91,17 +97,13 @@ def settings(args: argparse.Namespace) -> dict:
 
 
 def env_throughput(sizes, repeats: int) -> dict:
-    """Part 1: {N: entry} with robot-steps/s of the full step on test_1 (`bench.measure`)."""
-    import jaxnav
-    from jaxnav.bench import auto_steps, jaxnav_step_fn, log, measure, scan_runner
-    from jaxnav.config import EnvConfig
-
+    """Part 1: {N: entry} with robot-steps/s of the full step on test_1 (the env benchmark's
+    timed scan and `measure`)."""
     env, params = jaxnav.make_env([str(MAPS_DIR / f"{EVAL_MAP}.yaml")], EnvConfig())
     reset = jax.jit(env.batch_reset, static_argnums=2)
     results = {}
     for n in sizes:
-        _, state = reset(jax.random.PRNGKey(0), params, n)
-        runner = scan_runner(jaxnav_step_fn(env, n), state, params, n, auto_steps(n), repeats)
+        runner = jaxnav_runner(env, params, reset, n, auto_steps(n), repeats)
         try:
             results[str(n)] = measure({"jaxnav": runner})["jaxnav"]
         except Exception as err:  # e.g. out of device memory at the largest N: say so
@@ -110,17 +112,15 @@ def env_throughput(sizes, repeats: int) -> dict:
     return results
 
 
+def train_config(preset: str, seed: int) -> TrainConfig:
+    """The training program of `preset` on the three bundled training maps, seeded."""
+    return PRESETS[preset].train.replace(maps=TRAIN_MAPS, seed=seed)
+
+
 def time_to_target(s: dict, target: float, seed: int) -> dict:
     """Part 2: train from scratch, evaluate on test_1 every so often, stop at the target."""
-    from jaxnav.bench import log
-    from jaxnav.cli_train import Args, build_config, resolve_run_options
-    from jaxnav.distributed import to_local
-    from jaxnav.evaluation import Evaluator
-    from jaxnav.training import iterations_for, make_train
-
     t0 = time.perf_counter()
-    maps = tuple(str(MAPS_DIR / f"{m}.yaml") for m in TRAIN_MAPS)
-    cfg = build_config(resolve_run_options(Args(preset=s["preset"], maps=maps, seed=seed)))
+    cfg = train_config(s["preset"], seed)
     trainer = make_train(cfg)
     eval_cfg = cfg.env.replace(max_steps=s["eval_max_steps"])
     evaluator = Evaluator(
@@ -171,7 +171,7 @@ def time_to_target(s: dict, target: float, seed: int) -> dict:
             "updates_per_iter": cfg.updates_per_iter,
             "batch_size": cfg.agent.batch_size,
             "hidden": list(cfg.agent.hidden),
-            "maps": list(TRAIN_MAPS),
+            "maps": [Path(m).stem for m in TRAIN_MAPS],
             "eval_map": EVAL_MAP,
             "eval_trials": s["eval_trials"],
             "eval_max_steps": s["eval_max_steps"],
@@ -193,8 +193,6 @@ def time_to_target(s: dict, target: float, seed: int) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """The accelerator-check document; see the module docstring."""
-    from jaxnav.bench import git_commit, log, machine_info, source_digest
-
     s = settings(args)
     t0 = time.perf_counter()
     log(f"gpu: part 1, env throughput at N = {s['sizes']}")
@@ -210,7 +208,12 @@ def run(args: argparse.Namespace) -> dict:
         "env_part_s": env_s,
         "train": train,
         "wall_s": time.perf_counter() - t0,
-        "machine": machine_info(),
-        "commit": git_commit(),
-        "source_sha256": source_digest(),
+        **provenance(),
     }
+
+
+def main(argv: list[str]) -> int:
+    """Run the accelerator check with these flags; print its document on stdout (one line)."""
+    args = build_parser().parse_args(argv)
+    print_document(lambda: run(args))
+    return 0

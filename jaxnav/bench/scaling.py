@@ -1,5 +1,7 @@
-"""``python -m jaxnav.bench scaling``: throughput of the fused training loop against the number
-of devices it is split over (`jaxnav.distributed`) and the number of robots.
+"""Training robot-steps/s and updates/s against the number of devices and robots.
+
+The fused training loop's throughput against the number of devices it is split over
+(`jaxnav.distributed`) and the number of robots.
 
 For each device count D (a fresh subprocess each: on CPU with D forced host devices,
 ``--xla_force_host_platform_device_count=D``; on an accelerator host the first D devices) and
@@ -25,23 +27,24 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxnav.bench.common import DEFAULT_MAP, REPO_ROOT, log, machine_info, parser, print_document
+from jaxnav.config import AgentConfig, TrainConfig
+from jaxnav.distributed import data_mesh
+from jaxnav.training import make_train
 
 DEFAULT_DEVICES = (1, 2)
 DEFAULT_SIZES = (8, 64, 256)
 QUICK_SIZES = (8,)
-REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_MAP = REPO_ROOT / "maps" / "train_small.yaml"
 FORCE_FLAG = "--xla_force_host_platform_device_count"
 
 
-def add_parser(sub) -> None:
-    """Register the `scaling` sub-command on the bench's sub-parsers."""
-    p = sub.add_parser(
-        "scaling",
-        help="training robot-steps/s and updates/s against the number of devices and robots",
-        description=__doc__.split("\n\n")[0],
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The `scaling` benchmark's flags."""
+    p = parser("scaling", __doc__)
     p.add_argument(
         "--devices", type=int, nargs="+", default=list(DEFAULT_DEVICES), metavar="D",
         help="device counts (default: %(default)s)",
@@ -63,6 +66,7 @@ def add_parser(sub) -> None:
     p.add_argument("--map", default=str(DEFAULT_MAP), help="map YAML (default: %(default)s)")
     p.add_argument("--quick", action="store_true", help="smoke test: tiny sizes, seconds per D")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    return p
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -90,10 +94,6 @@ def run(args: argparse.Namespace) -> dict:
             f"bench scaling: robot counts {bad or s['sizes']} and batch size {s['batch_size']} "
             f"must be divisible by every device count {s['devices']}"
         )
-    import jax
-
-    from jaxnav.bench import machine_info
-
     backend = jax.default_backend()
     results, forced = {}, backend == "cpu"
     for d in s["devices"]:
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> dict:
         cmd += ["--sizes", *map(str, s["sizes"]), "--iters", str(s["iters"])]
         cmd += ["--repeats", str(s["repeats"]), "--hidden", *map(str, s["hidden"])]
         cmd += ["--batch-size", str(s["batch_size"]), "--map", s["map"]]
-        print(f"[scaling] {d} device(s): {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
+        log(f"scaling: {d} device(s): {' '.join(cmd[1:])}")
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=REPO_ROOT)
         if proc.returncode != 0:
             sys.stderr.write(proc.stderr[-4000:])
@@ -135,20 +135,11 @@ def run(args: argparse.Namespace) -> dict:
 
 def abs_sum(leaves) -> float:
     """Sum of |x| over arrays, in float64."""
-    import numpy as np
-
     return float(sum(np.abs(np.asarray(x, np.float64)).sum() for x in leaves))
 
 
 def worker(s: dict) -> dict:
     """Entries {N: {...}} for the first D devices of this process."""
-    import jax
-    import numpy as np
-
-    from jaxnav.agents import AgentConfig
-    from jaxnav.distributed import data_mesh
-    from jaxnav.training import TrainConfig, make_train
-
     (d,) = s["devices"]
     mesh = data_mesh(jax.devices()[:d])
     out = {}
@@ -184,9 +175,15 @@ def worker(s: dict) -> dict:
             "robot_steps_per_s": s["iters"] * n / best,
             "updates_per_s": updates / best,
             "compiles": trainer.run._cache_size(),
-            "actor_param_abs_sum": float(
-                sum(np.abs(np.asarray(x, np.float64)).sum() for x in leaves)
-            ),
+            "actor_param_abs_sum": abs_sum(leaves),
         }
-        print(f"[scaling] D={d} N={n}: {out[str(n)]}", file=sys.stderr, flush=True)
+        log(f"scaling: D={d} N={n}: {out[str(n)]}")
     return out
+
+
+def main(argv: list[str]) -> int:
+    """Run the `scaling` benchmark (or, with --worker, one device count) with these flags; print
+    its document on stdout (one line)."""
+    args = build_parser().parse_args(argv)
+    print_document(lambda: run(args))
+    return 0

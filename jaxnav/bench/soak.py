@@ -1,4 +1,4 @@
-"""`python -m jaxnav.bench soak`: a random-action soak of the simulator over every bundled map.
+"""Random-action soak over every bundled map, counting broken simulator invariants.
 
 N robots with uniform random actions step through all maps in `maps/` (one MapBank, robots
 spread over the maps at random and redrawing their map every `--switch-every` of their own
@@ -12,8 +12,9 @@ the compiled loop counts, on the device, the invariant violations:
 * `overlapping`: a robot (after the step's auto-reset) whose disc overlaps an occupied cell,
   which the collision check must have prevented.
 
-It prints one JSON document: the counts (all zero when the simulator is sound), episodes by
-outcome and per map, the rate, machine and commit. Exit status 1 when any count is non-zero.
+It prints one JSON document (one line): the counts (all zero when the simulator is sound),
+episodes by outcome and per map, the rate, machine and commit. Exit status 1 when any count is
+non-zero.
 
     python -m jaxnav.bench soak                          # 10 M robot-steps, 1024 robots
     python -m jaxnav.bench soak --robot-steps 20000 --robots 16   # seconds (tests)
@@ -31,6 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxnav import make_env
+from jaxnav.bench.common import log, parser, print_document, provenance, uniform_actions
 from jaxnav.config import FIDELITIES, EnvConfig, fidelity_config
 from jaxnav.mapgen import MAPS_DIR  # the bundled maps/ folder
 from jaxnav.sim.kinematics import collides
@@ -42,14 +45,9 @@ STEPS_PER_CALL = 256
 """Control steps per compiled call (one progress update each)."""
 
 
-def add_parser(sub) -> None:
-    """Register the `soak` sub-command on the bench's sub-parsers."""
-    p = sub.add_parser(
-        "soak",
-        help="random-action soak over all bundled maps, counting non-finite values and robots "
-        "outside their map",
-        description=__doc__.split("\n\n")[0],
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The `soak` benchmark's flags."""
+    p = parser("soak", __doc__)
     p.add_argument(
         "--robot-steps", type=int, default=DEFAULT_ROBOT_STEPS,
         help="robot-steps in all (default %(default)s), rounded up to whole calls",
@@ -69,6 +67,7 @@ def add_parser(sub) -> None:
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="random seed (%(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    return p
 
 
 def bundled_maps() -> list[Path]:
@@ -95,15 +94,12 @@ def make_soak(env, params, num_robots: int, steps: int):
     """A jitted `soak(carry) -> carry` of `steps` random-action steps; carry = (key, state,
     violation counts [4], outcome counts [3] (success, collision, timeout), episodes per map
     [M])."""
-    cfg = env.cfg
-    low = jnp.array([0.0, -cfg.w_max], jnp.float32)
-    high = jnp.array([cfg.v_max, cfg.w_max], jnp.float32)
     num_maps = params.bank.num_maps
 
     def body(carry, _):
         key, state, bad, outcomes, per_map = carry
         key, k_act, k_step = jax.random.split(key, 3)
-        actions = jax.random.uniform(k_act, (num_robots, 2), jnp.float32, low, high)
+        actions = uniform_actions(k_act, num_robots, env.cfg)
         obs, state, reward, _, _, info = env.batch_step(k_step, state, actions, params)
         ended = jnp.stack([info["success"], info["collision"], info["timeout"]], -1)
         done = jnp.any(ended, axis=-1)
@@ -121,9 +117,6 @@ def make_soak(env, params, num_robots: int, steps: int):
 def run(args: argparse.Namespace) -> dict:
     """The soak document; see the module docstring."""
     from tqdm import tqdm
-
-    from jaxnav import make_env
-    from jaxnav.bench import git_commit, log, machine_info, source_digest
 
     if args.robots < 1 or args.robot_steps < 1 or args.switch_every < 1:
         raise SystemExit("bench soak: --robots, --robot-steps and --switch-every must be >= 1")
@@ -174,14 +167,14 @@ def run(args: argparse.Namespace) -> dict:
         "first_call_s": compile_and_first_s,
         "wall_s": time.perf_counter() - t0,
         "finite_final_state": bool(np.isfinite(state.pose).all()),
-        "machine": machine_info(),
-        "commit": git_commit(),
-        "source_sha256": source_digest(),
+        **provenance(),
     }
 
 
-def exit_status(doc: dict) -> int:
-    """1 when the soak counted any violation, else 0."""
+def main(argv: list[str]) -> int:
+    """Run the soak with these flags and print its document on stdout; 1 when it counted any
+    violation, else 0."""
+    doc = print_document(lambda: run(build_parser().parse_args(argv)))
     if not doc["ok"]:
         print(f"bench soak: invariant violations: {doc['violations']}", file=sys.stderr)
         return 1

@@ -1,0 +1,171 @@
+"""The paper's protocol as data: maps, algorithms, rewards, the paper's numbers, the sweep
+scales, and the configs (`jaxnav.config`) of each combination."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from jaxnav.config import PRESETS, RunConfig, TrainConfig
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+MAPS_DIR = REPO_ROOT / "maps"
+TRAIN_MAPS = ("train_small", "train_medium", "train_large")
+"""Training maps (§9 of docs/paper.md), as stems under maps/."""
+TEST_MAPS = ("test_1", "test_2", "test_3")
+"""Test maps of Tables 3 and 4 (default fidelity)."""
+SIM2SIM_MAPS = ("sim2sim_1", "sim2sim_2")
+"""Second-fidelity maps of Table 5 (evaluated with `--fidelity realistic`)."""
+ALGOS = ("sac", "td3")
+REWARDS = ("cimurs", "hu", "grando", "ours")
+"""In the paper's column order (Tables 3 and 4: Cimurs, Hu, Grando, ours)."""
+TABLE5_COLUMNS = (("td3", "hu"), ("sac", "hu"), ("sac", "ours"))
+"""The paper's Table 5 columns: TD3-Hu, SAC-Hu, SAC-ours."""
+CI_LEVEL = "0.95"
+"""Interval shown in the tables and used for the significance marks."""
+
+PAPER = {
+    "td3": {
+        "test_1": {"cimurs": 63.4, "hu": 81.6, "grando": 56.2, "ours": 86.4},
+        "test_2": {"cimurs": 51.4, "hu": 54.2, "grando": 36.6, "ours": 57.2},
+        "test_3": {"cimurs": 18.2, "hu": 38.4, "grando": 33.8, "ours": 42.0},
+    },
+    "sac": {
+        "test_1": {"cimurs": 80.2, "hu": 88.8, "grando": 64.8, "ours": 95.2},
+        "test_2": {"cimurs": 61.0, "hu": 61.6, "grando": 45.2, "ours": 83.0},
+        "test_3": {"cimurs": 35.6, "hu": 34.2, "grando": 31.6, "ours": 59.4},
+    },
+    "sim2sim": {
+        "sim2sim_1": {"td3-hu": 75.0, "sac-hu": 83.5, "sac-ours": 91.0},
+        "sim2sim_2": {"td3-hu": 72.5, "sac-hu": 76.5, "sac-ours": 92.5},
+    },
+}
+"""Success rates (%) of the paper: Tables 3 (TD3), 4 (SAC) and 5 (CoppeliaSim maps 1-2)."""
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Budget of one combination at a sweep scale."""
+
+    preset: str  # the preset (jaxnav.config.PRESETS) the combination starts from
+    train: dict[str, Any]  # TrainConfig fields set over the preset (robots, budget, ...)
+    agent: dict[str, Any]  # AgentConfig fields set over the preset (networks, batch)
+    run: dict[str, Any]  # RunConfig fields set over the preset (logging, checkpoints)
+    map_schedule: str  # EnvConfig.map_schedule
+    train_eval_trials: int  # the run's own end-of-run evaluation on the training maps
+    test_trials: int  # evaluation trials per test map
+    sim2sim_trials: int  # evaluation trials per sim-to-sim map
+    eval_max_steps: int  # evaluation timeout in steps (§8: 1500)
+    curve_window: int  # episodes in the reward-curve moving average
+    note: str  # what it is for and what it costs
+
+
+SCALES: dict[str, Scale] = {
+    "tiny": Scale(
+        preset="smoke",
+        train=dict(num_envs=4, total_steps=96, warmup_steps=32, buffer_size=256),
+        agent=dict(batch_size=16, hidden=(16, 16)),
+        run=dict(log_every=8, checkpoint_every=24),
+        map_schedule="per-robot",
+        train_eval_trials=1,
+        test_trials=2,
+        sim2sim_trials=2,
+        eval_max_steps=40,
+        curve_window=5,
+        note="smoke-sized: about 35 s per combination on 2 CPU cores, nearly all of it "
+        "compiling (about 15 s with a warm JAX compilation cache); tests, CI and the "
+        "notebooks; the numbers mean nothing",
+    ),
+    "quick": Scale(
+        preset="default",
+        train=dict(num_envs=32, updates_per_iter=2, total_steps=512_000, delayed_horizon=10),
+        agent={},
+        run=dict(log_every=500, checkpoint_every=5000),
+        map_schedule="per-robot",
+        train_eval_trials=15,
+        test_trials=150,
+        sim2sim_trials=100,
+        eval_max_steps=1500,
+        curve_window=500,
+        note="the 8-combination sweep on a quiet 2-core CPU in about 75 min (under 2 h even "
+        "if the estimate is 50 % low): default preset (2x256) with 32 robots and 2 updates "
+        "per iteration for 512 k transitions (~7 min at ~1 200 transitions/s on the three "
+        "training maps), then 150 trials per test map and 100 per sim-to-sim map (~1.6 min, "
+        "most trials timing out) and compiles (~0.5 min): ~9.5 min per combination",
+    ),
+    "full": Scale(
+        preset="paper",
+        train={},
+        agent={},
+        run={},
+        map_schedule="global",
+        train_eval_trials=200,
+        test_trials=500,
+        sim2sim_trials=200,
+        eval_max_steps=1500,
+        curve_window=500,
+        note="the paper's protocol (§7-§8): 3x512 networks, one update per transition, "
+        "20 000 episodes, global map switches every 500 episodes; 500 / 200 trials; for an "
+        "accelerator",
+    ),
+}
+"""Per-combination budgets of the sweep scales."""
+
+
+@dataclass
+class Combo:
+    """One (algo, reward, seed) of the sweep and where its files go."""
+
+    algo: str
+    reward: str
+    seed: int
+    run_dir: Path
+
+    @property
+    def name(self) -> str:
+        """`<algo>-<reward>-seed<k>`, the run folder's name."""
+        return f"{self.algo}-{self.reward}-seed{self.seed}"
+
+    @property
+    def test_json(self) -> Path:
+        return self.run_dir / "eval_test.json"
+
+    @property
+    def sim2sim_json(self) -> Path:
+        return self.run_dir / "eval_sim2sim.json"
+
+
+def map_path(stem: str) -> str:
+    """maps/<stem>.yaml, relative to the working folder when it holds the repository's maps."""
+    p = MAPS_DIR / f"{stem}.yaml"
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(p)
+
+
+def combos(out: Path, algos, rewards, seeds) -> list[Combo]:
+    """The sweep's combinations in run order: seed, then algo, then reward."""
+    return [Combo(a, r, s, out / f"{a}-{r}-seed{s}") for s in seeds for a in algos for r in rewards]
+
+
+
+
+def train_configs(combo: Combo, scale: Scale) -> tuple[TrainConfig, RunConfig]:
+    """The configs a combination trains with: the scale's preset, the combination's algorithm,
+    reward and seed, the three training maps, and the scale's budget and logging."""
+    preset = PRESETS[scale.preset]
+    env = preset.train.env.replace(reward=combo.reward, map_schedule=scale.map_schedule)
+    agent = preset.train.agent.replace(algo=combo.algo, **scale.agent)
+    cfg = preset.train.replace(
+        env=env,
+        agent=agent,
+        seed=combo.seed,
+        maps=tuple(map_path(s) for s in TRAIN_MAPS),
+        **scale.train,
+    )
+    run = preset.run.replace(
+        out=str(combo.run_dir), eval_trials=scale.train_eval_trials, **scale.run
+    )
+    return cfg, run
