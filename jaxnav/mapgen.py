@@ -1,10 +1,12 @@
-"""Deterministic maps: the eight maps of SPEC §9, their evaluation pairs and procedural maps.
+"""Deterministic maps: the eight maps of docs/paper.md §9, their evaluation pairs, procedural maps.
 
 `python -m jaxnav.mapgen` rewrites `maps/` (map YAML + PGM, and `STEM.pairs.yaml` for the test
 and sim-to-sim maps) byte-identically on every run; `--previews` also redraws
 `maps/previews/STEM.png`; `--out DIR` writes elsewhere. Every layout is checked as it is built:
 the free space is one connected region for both robot radii (0.175 m default, 0.26 m realistic),
-and every pair is reachable; a bad layout raises instead of being written.
+and every pair is reachable; a bad layout raises instead of being written. `load_maps` turns
+`--maps` entries (map files, bundled map names, `procedural:` specs; files and names with
+`:KEY=VALUE` options) into Maps.
 
 Maps are drawn in world metres on a `Layout` (origin (0, 0), 0.05 m cells) from a few primitives:
 boxes, walls with door gaps, rooms, U-shaped traps and seeded box clutter. Random clutter keeps
@@ -24,10 +26,21 @@ import numpy as np
 from PIL import Image, ImageDraw
 from scipy import ndimage
 
-from jaxnav.config import EnvConfig
-from jaxnav.maps import Map, map_from_array, save_map, save_pairs, square_clearance
+from jaxnav.config import FIDELITIES, EnvConfig
+from jaxnav.maps import (
+    Map,
+    MapError,
+    bundled_maps_dir,
+    load_map,
+    map_from_array,
+    save_map,
+    save_pairs,
+    square_clearance,
+)
 
-MAPS_DIR = Path(__file__).resolve().parent.parent / "maps"
+MAPS_DIR = bundled_maps_dir()
+"""The bundled maps: the repository's `maps/` in a source checkout or an editable install,
+`jaxnav/_maps` in an installed wheel (`jaxnav.maps.bundled_maps_dir`)."""
 RESOLUTION = 0.05  # metres per cell of every generated map
 WALL_M = 0.1  # outer wall thickness in metres (at least one cell)
 INNER_WALL_M = 0.2  # interior walls, rooms and traps
@@ -35,11 +48,11 @@ DOOR_M = 1.2  # door gap width (>= 1.0 m so the 0.26 m robot passes comfortably)
 GAP_M = 1.0  # minimum free gap between two boxes, and between a box and the wall
 MAX_TRIES = 1000  # rejection-sampling attempts per box
 
-RADII = (EnvConfig().radius, 0.26)  # default robot and the realistic fidelity's P3-DX (SPEC §9)
+RADII = (EnvConfig().radius, FIDELITIES["realistic"]["radius"])  # default, realistic (§9)
 PAIR_RADIUS = max(RADII)  # pairs are valid for both fidelities
 PAIR_MARGIN = EnvConfig().spawn_margin  # required clearance beyond the radius
 PAIR_CLEARANCE = 0.6  # metres to the nearest obstacle for generated starts and goals
-PAIR_COUNT = 15  # pairs per test map (SPEC §8)
+PAIR_COUNT = 15  # pairs per test map (docs/paper.md §8)
 PAIR_STEP = 0.5  # pair coordinates are multiples of this (metres)
 
 Box = tuple[int, int, int, int]  # (i0, j0, i1, j1) cell rectangle, half-open
@@ -322,11 +335,11 @@ def choose_pairs(
     return np.stack(pairs)
 
 
-# --------------------------------------------------------------------------- the maps of SPEC §9
+# ------------------------------------------------------------- the maps of docs/paper.md §9
 
 
 def train_small(seed: int = 0) -> Map:
-    """12 x 12 m training room at 0.05 m with six boxes (SPEC section 9)."""
+    """12 x 12 m training room at 0.05 m with six boxes (docs/paper.md §9)."""
     return room_with_boxes(12.0, 12.0, 6, seed, name="train_small")
 
 
@@ -453,7 +466,7 @@ GENERATORS: dict[str, Callable[[], Map]] = {
     "sim2sim_1": sim2sim_1,
     "sim2sim_2": sim2sim_2,
 }
-"""Every committed map by file stem, in SPEC §9 order."""
+"""Every committed map by file stem, in docs/paper.md §9 order."""
 
 PAIR_SPECS = {  # stem: (seed, minimum start-goal distance in metres)
     "test_1": (13, 10.0),
@@ -608,17 +621,47 @@ def is_procedural(spec: str | Path) -> bool:
     return str(spec).startswith(PROCEDURAL_PREFIX)
 
 
-def load_maps(specs: Sequence[str | Path], root: Path | None = None) -> list[Map]:
-    """Maps from map YAML paths and `procedural:` specs (see `parse_procedural`), in order.
+MAP_OPTIONS: dict[str, tuple[str, ...]] = {"unknown": ("obstacle", "thresholds")}
+"""Options a map file spec may end with, as `:KEY=VALUE`, and their values: `unknown=obstacle`
+makes every unknown cell an obstacle whatever the thresholds say, `unknown=thresholds` follows
+the thresholds even if the YAML says `unknown_as_obstacle: true` (see `jaxnav.maps`)."""
 
-    A relative path that does not exist as given is also tried under `root` (the repository, by
-    default, where train.py usually runs). Raises MapError naming the file or spec at fault,
-    including a missing file and two maps with the same stem (runs and evaluations key their
-    records by stem).
+
+def split_map_spec(spec: str | Path) -> tuple[str, dict[str, str]]:
+    """`PATH_OR_NAME[:KEY=VALUE]...` -> (path or bundled name, {KEY: VALUE}) (`MAP_OPTIONS`).
+
+    An existing file is taken whole, colons and all. Raises MapError naming the spec and the
+    option at fault.
     """
-    from jaxnav.maps import MapError, load_map
+    text, options = str(spec), {}
+    if Path(text).is_file():
+        return text, options
+    while True:
+        head, sep, tail = text.rpartition(":")
+        key, eq, value = tail.partition("=")
+        if not sep or not eq or "/" in tail or "\\" in tail:
+            break
+        if key not in MAP_OPTIONS:
+            expected = ", ".join(f"{k}={'|'.join(v)}" for k, v in MAP_OPTIONS.items())
+            raise MapError(spec, "spec", f"map options {expected}", f"option {key!r}")
+        if value not in MAP_OPTIONS[key]:
+            raise MapError(spec, key, f"one of {', '.join(MAP_OPTIONS[key])}", repr(value))
+        if key in options:
+            raise MapError(spec, key, "the option once", "it twice")
+        options[key], text = value, head
+    return text, options
 
-    root = MAPS_DIR.parent if root is None else root
+
+def load_maps(specs: Sequence[str | Path]) -> list[Map]:
+    """Maps from `--maps` entries, in order: map YAML paths, bundled map names (`train_small`,
+    see `jaxnav.maps.bundled_map_names`) and `procedural:` specs (see `parse_procedural`).
+
+    A relative path is read from the working directory and nowhere else. A file or name may end
+    with options `:KEY=VALUE` (`MAP_OPTIONS`), e.g. `scan.yaml:unknown=obstacle`. Raises MapError
+    naming the file or spec at fault, including a missing file (with the working directory and
+    the bundled names) and two maps with the same stem (runs and evaluations key their records
+    by stem).
+    """
     maps: list[Map] = []
     for spec in specs:
         if is_procedural(spec):
@@ -627,12 +670,9 @@ def load_maps(specs: Sequence[str | Path], root: Path | None = None) -> list[Map
             except ValueError as err:
                 raise MapError(spec, "spec", "a valid procedural map spec", str(err)) from None
             continue
-        path = Path(spec)
-        if not path.is_file() and not path.is_absolute() and (root / path).is_file():
-            path = root / path
-        if not path.is_file():
-            raise MapError(spec, "file", "an existing map YAML file", "no such file")
-        maps.append(load_map(path))
+        path, options = split_map_spec(spec)
+        unknown = options.get("unknown")
+        maps.append(load_map(path, None if unknown is None else unknown == "obstacle"))
     stems = [m.name for m in maps]
     dupes = sorted({s for s in stems if stems.count(s) > 1})
     if dupes:

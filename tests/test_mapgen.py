@@ -1,4 +1,4 @@
-"""The committed maps of SPEC §9, their evaluation pairs, and the procedural generator.
+"""The committed maps of docs/paper.md §9, their evaluation pairs, and the procedural generator.
 
 Reachability is checked independently of `jaxnav.mapgen`: a BFS over the cells whose centre is
 far enough from every occupied cell that a disc of the robot's radius can move continuously
@@ -17,12 +17,12 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
 from jaxnav import evaluation, mapgen
-from jaxnav.config import EnvConfig
+from jaxnav.config import FIDELITIES, EnvConfig
 from jaxnav.maps import free_regions, load_map, load_pairs, map_from_array
 
 REPO = Path(__file__).resolve().parent.parent
 MAPS = REPO / "maps"
-SPEC_SIZES = {  # SPEC §9: (width, height) in metres
+PAPER_SIZES = {  # docs/paper.md §9: (width, height) in metres
     "train_small": (12.0, 12.0),
     "train_medium": (20.0, 20.0),
     "train_large": (40.0, 40.0),
@@ -33,7 +33,7 @@ SPEC_SIZES = {  # SPEC §9: (width, height) in metres
     "sim2sim_2": (40.0, 30.0),
 }
 PAIR_MAPS = ("test_1", "test_2", "test_3", "sim2sim_1", "sim2sim_2")
-RADII = (EnvConfig().radius, 0.26)  # default and realistic fidelity (SPEC §2, §9)
+RADII = (EnvConfig().radius, FIDELITIES["realistic"]["radius"])  # default, realistic (§2, §9)
 MARGIN = EnvConfig().spawn_margin
 TRAIN_SMALL_SHA256 = {  # the bytes train_small had before the other maps were added
     "train_small.pgm": "c178368f43ac47cbcc9e7621fd7fddd47b1eafd38332a967a640279758d83328",
@@ -136,7 +136,7 @@ def test_fresh_generation_is_deterministic_and_matches_committed(tmp_path: Path)
     mapgen.main(["--out", str(tmp_path / "a"), "--previews"])
     mapgen.write_all(tmp_path / "b")
     names = sorted(p.name for p in (tmp_path / "a").iterdir() if p.is_file())
-    expected = [f"{s}.{ext}" for s in SPEC_SIZES for ext in ("pgm", "yaml")]
+    expected = [f"{s}.{ext}" for s in PAPER_SIZES for ext in ("pgm", "yaml")]
     expected += [f"{s}.pairs.yaml" for s in PAIR_MAPS]
     assert names == sorted(expected)
     for name in names:
@@ -145,17 +145,17 @@ def test_fresh_generation_is_deterministic_and_matches_committed(tmp_path: Path)
         assert fresh == (MAPS / name).read_bytes(), f"maps/{name} differs from a fresh generation"
     for name, digest in TRAIN_SMALL_SHA256.items():
         assert hashlib.sha256((MAPS / name).read_bytes()).hexdigest() == digest, name
-    for stem in SPEC_SIZES:
+    for stem in PAPER_SIZES:
         for folder in (tmp_path / "a" / "previews", MAPS / "previews"):
             png = folder / f"{stem}.png"
             assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size <= 100_000
 
 
-@pytest.mark.parametrize("stem", list(SPEC_SIZES))
+@pytest.mark.parametrize("stem", list(PAPER_SIZES))
 def test_map_size_resolution_and_one_free_region(stem: str) -> None:
     m = load_map(MAPS / f"{stem}.yaml")
     assert m.name == stem and m.resolution == 0.05 and m.origin == (0.0, 0.0)
-    assert m.size_m == pytest.approx(SPEC_SIZES[stem])
+    assert m.size_m == pytest.approx(PAPER_SIZES[stem])
     assert m.occupied[0].all() and m.occupied[-1].all()
     assert m.occupied[:, 0].all() and m.occupied[:, -1].all()
     ok = robot_cells(m.occupied, m.resolution, max(RADII))
@@ -172,7 +172,7 @@ def test_committed_pairs_are_reachable(stem: str) -> None:
     assert pairs.shape == (15, 2, 2)
     res, occ = m.resolution, m.occupied
     for start, goal in pairs:
-        assert np.hypot(*(goal - start)) >= 10.0  # long pairs (SPEC asks >= 1 m)
+        assert np.hypot(*(goal - start)) >= 10.0  # long pairs (docs/paper.md §8 asks >= 1 m)
         for p in (start, goal):
             assert point_clearance(occ, res, p) >= max(RADII) + MARGIN, (stem, p)
     for radius in RADII:

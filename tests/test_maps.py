@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import math
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -19,11 +20,16 @@ from jaxnav import mapgen
 from jaxnav.maps import (
     Map,
     MapError,
+    MapWarning,
+    bundled_map_names,
+    bundled_maps_dir,
     clearance,
     free_regions,
     load_map,
     load_pairs,
     map_from_array,
+    read_map,
+    resolve_map_path,
     save_map,
     save_pairs,
     square_clearance,
@@ -148,8 +154,13 @@ ROW = [0, 100, 205, 206, 254, 255]  # p = 1, .61, .196, .192, .004, 0
 )
 def test_thresholds_and_negate(tmp_path: Path, fields: dict, expected: list[int]) -> None:
     img = np.array([ROW, ROW], np.uint8)
-    m = load_map(write_map(tmp_path, pgm_bytes(img), **fields))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = load_map(write_map(tmp_path, pgm_bytes(img), **fields))
     np.testing.assert_array_equal(m.occupied, np.array([expected, expected], bool))
+    # Only free_thresh 0.7 lets the unknown grey 205 (p = 0.196) read as free: one warning.
+    grey_free = fields.get("free_thresh", 0.196) > 1 - UNKNOWN / 255 and not fields.get("negate")
+    assert [w.category for w in caught] == ([MapWarning] if grey_free else [])
 
 
 def test_raw_mode_values_are_percent(tmp_path: Path) -> None:
@@ -529,3 +540,183 @@ def test_room_with_boxes_helper() -> None:
     assert m.shape == (40, 50) and m.resolution == 0.1
     with pytest.raises(RuntimeError):
         mapgen.room_with_boxes(3.0, 3.0, 10, seed=0)
+
+
+# --------------------------------------------------------------------------- where maps are found
+
+
+def test_bundled_maps_are_the_repository_maps_in_a_checkout() -> None:
+    assert bundled_maps_dir() == REPO / "maps" == mapgen.MAPS_DIR
+    assert bundled_map_names() == tuple(sorted(mapgen.GENERATORS))
+    m = load_map("test_3")
+    assert m.name == "test_3" and Path(m.source) == REPO / "maps" / "test_3.yaml"
+    assert resolve_map_path("train_small") == REPO / "maps" / "train_small.yaml"
+
+
+def test_relative_paths_resolve_against_the_working_directory_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    # No fallback to the clone's maps/: the error names the path, the folder and the names.
+    for loader in (load_map, lambda spec: mapgen.load_maps([spec])):
+        with pytest.raises(MapError) as info:
+            loader("maps/train_small.yaml")
+        err = info.value
+        assert err.path == "maps/train_small.yaml" and err.field == "file"
+        assert f"relative to the working directory {tmp_path})" in str(err)
+        assert "bundled map (sim2sim_1, sim2sim_2, test_1, test_2, test_3, train_large" in str(err)
+    with pytest.raises(MapError, match="expected a map YAML file, got a folder"):
+        load_map(".")
+    for spec in ("train_small.yaml", "./train_small", "nowhere"):  # bare stems only
+        with pytest.raises(MapError, match="no such file"):
+            load_map(spec)
+    # A file of the working directory wins over the bundled map of the same name.
+    (tmp_path / "maps").mkdir()
+    save_map(map_from_array(np.zeros((4, 6), bool), 0.5), tmp_path / "maps" / "train_small.yaml")
+    mine = mapgen.load_maps(["maps/train_small.yaml"])[0]
+    assert mine.shape == (4, 6) and mine.source == "maps/train_small.yaml"
+    assert mapgen.load_maps(["train_small"])[0].shape == (240, 240)  # the bundled one
+
+
+@pytest.mark.parametrize("folder", ["repository", "empty"])
+def test_every_preset_finds_its_maps_from_any_folder(
+    folder: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from jaxnav.config import PRESETS
+
+    monkeypatch.chdir(REPO if folder == "repository" else tmp_path)
+    for name, preset in PRESETS.items():
+        maps = mapgen.load_maps(preset.train.maps)
+        assert [m.name for m in maps] == [Path(s).stem for s in preset.train.maps], name
+        assert all(Path(m.source).parent == bundled_maps_dir() for m in maps)
+    if folder == "repository":  # the older path form keeps working where the file is
+        assert mapgen.load_maps(["maps/test_1.yaml"])[0].name == "test_1"
+
+
+# --------------------------------------------------------------------------- unknown cells
+
+
+def nav2_map(folder: Path, **fields) -> Path:
+    """A map as nav2's map_saver writes it: free 254, occupied 0, unknown 205, free_thresh 0.25."""
+    img = np.full((4, 6), FREE, np.uint8)
+    img[0, :] = OCC
+    img[2:, 4:] = UNKNOWN  # 4 unknown cells
+    folder.mkdir(parents=True, exist_ok=True)
+    return write_map(folder, pgm_bytes(img), stem="nav2", **{"free_thresh": 0.25, **fields})
+
+
+def test_unknown_grey_read_as_free_warns_once_naming_file_and_numbers(tmp_path: Path) -> None:
+    path = nav2_map(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")  # Python's own: each message once
+        for _ in range(3):
+            m, reading = read_map(path)
+    assert len(caught) == 1 and caught[0].category is MapWarning
+    text = str(caught[0].message)
+    assert str(path) in text and "free_thresh 0.25" in text and "p = 0.1961" in text
+    assert "4 of 4 unknown cells" in text and ":unknown=obstacle" in text
+    assert not m.occupied[:2, 4:].any()  # rows flipped: the unknown corner is at the bottom
+    counts = (reading.unknown_cells, reading.unknown_free_cells, reading.unknown_grey_cells)
+    assert counts == (4, 4, 4)
+    assert reading.unknown_obstacle_cells == 0 and reading.unknown_as_obstacle_from == "default"
+    assert reading.free_cells == 18 and reading.cells == 24
+    unknown = np.zeros((4, 6), bool)
+    unknown[:2, 4:] = True  # image rows 2..3 are map rows 0..1
+    np.testing.assert_array_equal(reading.unknown, unknown)
+
+
+def test_unknown_as_obstacle_from_yaml_argument_or_spec(tmp_path: Path) -> None:
+    plain, keyed = nav2_map(tmp_path), nav2_map(tmp_path / "k", unknown_as_obstacle=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MapWarning)  # no warning once unknown cells are obstacles
+        by_arg, reading = read_map(plain, unknown_as_obstacle=True)
+        (by_spec,) = mapgen.load_maps([f"{plain}:unknown=obstacle"])
+        by_yaml, yaml_reading = read_map(keyed)
+    for m in (by_arg, by_spec, by_yaml):
+        assert m.occupied[:2, 4:].all() and m.occupied.sum() == 6 + 4 and m.name == "nav2"
+    assert reading.unknown_as_obstacle and reading.unknown_as_obstacle_from == "argument"
+    assert yaml_reading.unknown_as_obstacle_from == "yaml"
+    assert reading.unknown_obstacle_cells == 4 and reading.free_cells == 14
+    with pytest.warns(MapWarning):  # `:unknown=thresholds` overrides the YAML key
+        (thresholds,) = mapgen.load_maps([f"{keyed}:unknown=thresholds"])
+    assert not thresholds.occupied[:2, 4:].any()
+
+
+def test_unknown_cells_by_mode(tmp_path: Path) -> None:
+    img = np.array([[FREE, OCC, 100, UNKNOWN, 230]], np.uint8)  # p: 0, 1, .61, .196, .098
+    _, trinary = read_map(write_map(tmp_path, pgm_bytes(img)))
+    assert (trinary.unknown_cells, trinary.unknown_free_cells) == (2, 0)  # 100 (band) and 205
+    _, scale = read_map(write_map(tmp_path, pgm_bytes(img), mode="scale"))
+    assert (scale.unknown_cells, scale.unknown_grey_cells) == (1, 1)  # the band is partial
+    raw = np.array([[0, 50, 100, 101, 255]], np.uint8)
+    m, reading = read_map(write_map(tmp_path, pgm_bytes(raw), mode="raw", free_thresh=0.6))
+    np.testing.assert_array_equal(m.occupied, [[0, 0, 1, 1, 1]])
+    assert (reading.unknown_cells, reading.unknown_free_cells) == (2, 0)  # above 100
+
+
+def test_bad_map_options_name_spec_and_option(tmp_path: Path) -> None:
+    path = nav2_map(tmp_path)
+    cases = {
+        f"{path}:unknown=maybe": ("unknown", "one of obstacle, thresholds"),
+        f"{path}:colour=red": ("spec", "map options unknown=obstacle|thresholds"),
+        f"{path}:unknown=obstacle:unknown=obstacle": ("unknown", "the option once"),
+    }
+    for spec, (field, expected) in cases.items():
+        with pytest.raises(MapError) as info:
+            mapgen.load_maps([spec])
+        assert info.value.path == spec and info.value.field == field
+        assert expected in info.value.expected
+    with pytest.raises(MapError) as info:
+        load_map(nav2_map(tmp_path, unknown_as_obstacle="sometimes"))
+    assert info.value.field == "unknown_as_obstacle" and "0, 1, true or false" in str(info.value)
+    assert mapgen.split_map_spec("C:\\maps\\a.yaml") == ("C:\\maps\\a.yaml", {})
+    assert mapgen.split_map_spec("test_1:unknown=obstacle") == ("test_1", {"unknown": "obstacle"})
+    # Options work on bundled names too.
+    assert mapgen.load_maps(["test_1:unknown=obstacle"])[0].name == "test_1"
+
+
+# --------------------------------------------------------------------------- inspect
+
+
+def test_inspect_report_and_preview(tmp_path: Path) -> None:
+    from jaxnav.maps.inspection import format_report, inspect_map, write_inspection_preview
+
+    report, m = inspect_map(nav2_map(tmp_path), radius=0.1)
+    assert (
+        report.shape == (4, 6)
+        and report.size_m == pytest.approx((0.3, 0.2))
+        and report.resolution == 0.05
+    )
+    assert report.free_cells == 18 and report.free_area_m2 == pytest.approx(18 * 0.05**2)
+    assert report.free_percent == pytest.approx(75.0)
+    text = format_report(report)
+    for expected in (
+        "6 x 4 cells (W x H), 0.3 x 0.2 m",
+        "trinary mode, negate 0; free below p 0.25, occupied above p 0.65",
+        "4 cells (4 of the grey 205): 0 read as obstacles, 4 as free; unknown_as_obstacle off",
+        "warning     free_thresh 0.25 is above p = 0.1961",
+    ):
+        assert expected in text, text
+    forced, _ = inspect_map(f"{nav2_map(tmp_path)}:unknown=obstacle", radius=0.1)
+    assert "4 read as obstacles, 0 as free; unknown_as_obstacle on (asked for)" in format_report(
+        forced
+    )
+    out = write_inspection_preview(report, m, tmp_path / "p" / "nav2.png")
+    with Image.open(out) as img:
+        assert img.size[0] / img.size[1] == pytest.approx(6 / 4) and max(img.size) <= 800
+        codes = np.asarray(img)
+    assert set(np.unique(codes)) <= {0, 1, 2, 3, 5} and 3 in codes and 5 in codes
+
+
+def test_inspect_command_on_a_bundled_map(tmp_path: Path, capsys) -> None:
+    from jaxnav.maps.__main__ import main
+
+    out = tmp_path / "test_1.png"
+    assert main(["inspect", "maps/test_1.yaml", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "800 x 800 cells (W x H), 40 x 40 m" in text and "0.05 m per cell" in text
+    assert "1 connected free region for a robot of radius 0.175 m" in text
+    assert "unknown     0 cells; unknown_as_obstacle off (default)" in text
+    assert out.is_file() and f"preview     {out}" in text
+    assert main(["inspect", "nowhere.yaml"]) == 2
+    assert "nowhere.yaml: field 'file'" in capsys.readouterr().err

@@ -3,7 +3,8 @@
 Loading follows ROS 2 nav2 `map_server` (`map_io.cpp`) pixel semantics, reduced to one bit per cell
 because the simulator only asks "can the robot be here": a cell is free when it would be FREE for
 map_server and occupied otherwise (OCCUPIED and UNKNOWN alike). Hence `occupied_thresh` is
-validated but never changes the result.
+validated but never changes which cells are free (it only tells UNKNOWN from OCCUPIED, which the
+`inspect` report counts).
 
 - shade = mean of the colour channels / maxval (grey images have one channel). In `trinary` mode an
   image with alpha averages the alpha in as a fourth channel, as nav2 does: (R + G + B + A) / 4.
@@ -12,18 +13,36 @@ validated but never changes the result.
 - raw: v = round(255 * shade) is the cell value itself (0..100 = occupancy percent, anything else
   unknown); free iff v < 100 * free_thresh. As in nav2, `negate` does not apply in raw mode.
 
+Unknown cells: map_server's UNKNOWN (trinary: free_thresh <= p <= occupied_thresh; scale: alpha
+not fully opaque; raw: values above 100), and any pixel of the grey `PIXEL_UNKNOWN` (205) that
+map_saver (ROS 1 and nav2) writes for unknown cells (trinary and scale modes). Only that grey can
+read as free: when free_thresh is above its p (1 - 205/255 = 0.196 without alpha; nav2's
+map_saver writes free_thresh 0.25, so its own unknown cells load as free in nav2). Loading then
+warns once (`MapWarning`) naming the file and the numbers. The option `unknown_as_obstacle` (the
+YAML key `unknown_as_obstacle: true`, the argument of `load_map`, or the map spec suffix
+`:unknown=obstacle` of `jaxnav.mapgen.load_maps`) makes every unknown cell an obstacle whatever
+the thresholds say.
+
 YAML: `image`, `resolution`, `origin`, `negate`, `occupied_thresh` and `free_thresh` are required
-(as in nav2), `mode` defaults to trinary, other keys are ignored. Numbers may also be numeric
-strings (yaml-cpp reads `1e-3` as a number, PyYAML as a string). PGM P5/P2 headers are parsed here
-(comments anywhere between tokens); every other format goes through Pillow.
+(as in nav2), `mode` defaults to trinary, `unknown_as_obstacle` (0, 1, true or false) is ours and
+optional, other keys are ignored. Numbers may also be numeric strings (yaml-cpp reads `1e-3` as a
+number, PyYAML as a string). PGM P5/P2 headers are parsed here (comments anywhere between tokens);
+every other format goes through Pillow.
+
+Where a map file is: `load_map` takes a path (relative paths are read from the working directory,
+never from anywhere else) or the name of a bundled map (`bundled_map_names()`, e.g. `train_small`):
+the maps of the repository's top-level `maps/` folder, which a wheel carries as `jaxnav/_maps`
+(see `bundled_maps_dir`).
 """
 
 from __future__ import annotations
 
 import io
 import math
+import re
+import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +57,8 @@ SAVE_OCCUPIED_THRESH = 0.65
 SAVE_FREE_THRESH = 0.196
 PIXEL_FREE = 254
 PIXEL_OCCUPIED = 0
+PIXEL_UNKNOWN = 205  # the grey ROS 1 and nav2 map_saver write for unknown cells
+UNKNOWN_KEY = "unknown_as_obstacle"  # optional YAML key: every unknown cell is an obstacle
 TOUCH_EPS = 1e-9  # metres: a disc whose distance equals its radius touches, so it does not fit
 
 
@@ -68,6 +89,10 @@ class Map:
         return (w * self.resolution, h * self.resolution)
 
 
+class MapWarning(UserWarning):
+    """A map that loads but probably not as meant (e.g. unknown cells that read as free)."""
+
+
 class MapError(ValueError):
     """Bad map or pairs input: names the file, the field and what was expected."""
 
@@ -83,6 +108,64 @@ class MapError(ValueError):
 
     def __reduce__(self):
         return (type(self), (self.path, self.field, self.expected, self.got))
+
+
+# --------------------------------------------------------------------------- bundled maps
+
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent  # the `jaxnav` folder
+_NAME = re.compile(r"[A-Za-z0-9_\-]+")  # a bundled map's name: a file stem, no folder or suffix
+
+
+def bundled_maps_dir() -> Path:
+    """The folder of the bundled maps (`bundled_map_names`).
+
+    In an installed wheel it is the package's data folder `jaxnav/_maps` (setup.py maps the
+    repository's `maps/` onto it); in a source checkout or an editable install it is the
+    repository's `maps/` itself. Where neither exists (a broken install) this is the path
+    `jaxnav/_maps` would have, and no names are bundled.
+    """
+    installed = _PACKAGE_DIR / "_maps"
+    if installed.is_dir():
+        return installed
+    checkout = _PACKAGE_DIR.parent
+    if (checkout / "maps").is_dir() and (checkout / "pyproject.toml").is_file():
+        return checkout / "maps"
+    return installed
+
+
+def bundled_map_names() -> tuple[str, ...]:
+    """Sorted stems of the bundled map YAMLs (`train_small`, ..., `test_3`, `sim2sim_1`, ...)."""
+    folder = bundled_maps_dir()
+    if not folder.is_dir():
+        return ()
+    stems = (p.name[: -len(".yaml")] for p in folder.glob("*.yaml"))
+    return tuple(sorted(s for s in stems if not s.endswith(".pairs")))
+
+
+def resolve_map_path(spec: str | Path) -> Path:
+    """The map YAML that `spec` names: an existing file (a relative path is read from the
+    working directory, nowhere else), else a bundled map's name (`train_small`: no folder, no
+    suffix) as `bundled_maps_dir() / NAME.yaml`.
+
+    Raises MapError on field 'file' naming the path, the working directory and the bundled names.
+    """
+    path = Path(spec)
+    if path.is_file():
+        return path
+    text = str(spec)
+    names = bundled_map_names()
+    if _NAME.fullmatch(text) and text in names:
+        return bundled_maps_dir() / f"{text}.yaml"
+    if path.exists():
+        raise MapError(spec, "file", "a map YAML file", "a folder")
+    where = "" if path.is_absolute() else f" (relative to the working directory {Path.cwd()})"
+    bundled = ", ".join(names) if names else "none found in " + str(bundled_maps_dir())
+    raise MapError(
+        spec,
+        "file",
+        f"an existing map YAML file{where} or the name of a bundled map ({bundled})",
+        "no such file",
+    )
 
 
 # --------------------------------------------------------------------------- YAML field helpers
@@ -169,6 +252,7 @@ class _MapMeta:
     occupied_thresh: float
     free_thresh: float
     mode: str
+    unknown_as_obstacle: bool | None  # the YAML's `unknown_as_obstacle` (None: not given)
 
 
 def _parse_threshold(doc: dict, key: str, path: Path) -> float:
@@ -219,7 +303,8 @@ def _parse_map_yaml(path: Path) -> _MapMeta:
     mode = doc.get("mode", "trinary")
     if mode not in MODES:
         raise MapError(path, "mode", "one of 'trinary', 'scale', 'raw'", _show(mode))
-    return _MapMeta(image, resolution, origin, negate, occupied_thresh, free_thresh, mode)
+    unknown = _as_bool01(doc[UNKNOWN_KEY], path, UNKNOWN_KEY) if UNKNOWN_KEY in doc else None
+    return _MapMeta(image, resolution, origin, negate, occupied_thresh, free_thresh, mode, unknown)
 
 
 # --------------------------------------------------------------------------- image decoding
@@ -358,38 +443,148 @@ def _read_pixels(image_path: Path, yaml_path: Path) -> _Pixels:
     return pixels
 
 
-def _free_pixels(px: _Pixels, meta: _MapMeta) -> np.ndarray:
-    """[H, W] bool in file order: True where map_server would say FREE (see module docstring)."""
+@dataclass(frozen=True)
+class _Cells:
+    """Per-pixel reading in file order (row 0 = top)."""
+
+    free: np.ndarray  # [H, W] bool: FREE for map_server
+    unknown: np.ndarray  # [H, W] bool: UNKNOWN for map_server, or the unknown grey
+    grey: np.ndarray  # [H, W] bool: the unknown grey PIXEL_UNKNOWN (trinary and scale)
+    p: np.ndarray  # [H, W] float64: occupancy p (raw mode: the value / 100)
+
+
+def _classify(px: _Pixels, meta: _MapMeta) -> _Cells:
+    """Which pixels map_server reads as FREE, and which cells are unknown (module docstring)."""
     mean_color = px.color.mean(axis=2)
     if meta.mode == "raw":
         value = np.round(mean_color / px.maxval * 255.0)
-        return value < 100.0 * meta.free_thresh
+        free = value < 100.0 * meta.free_thresh
+        unknown = value > 100.0
+        return _Cells(free, unknown, np.zeros_like(free), value / 100.0)
     if meta.mode == "trinary" and px.alpha is not None:
         shade = (3.0 * mean_color + px.alpha) / (4.0 * px.maxval)
     else:
         shade = mean_color / px.maxval
     p = shade if meta.negate else 1.0 - shade
     free = p < meta.free_thresh
-    if meta.mode == "scale" and px.alpha is not None:
-        free &= px.alpha == px.maxval
-    return free
+    grey = np.round(mean_color / px.maxval * 255.0) == PIXEL_UNKNOWN
+    if meta.mode == "scale":
+        unknown = grey.copy()
+        if px.alpha is not None:
+            opaque = px.alpha == px.maxval
+            free &= opaque
+            unknown |= ~opaque
+    else:
+        unknown = grey | ((p >= meta.free_thresh) & (p <= meta.occupied_thresh))
+    return _Cells(free, unknown, grey, p)
+
+
+@dataclass(frozen=True)
+class MapReading:
+    """How `read_map` turned a map file's pixels into free and occupied cells."""
+
+    image: str
+    """The image file read."""
+    mode: str
+    """trinary, scale or raw."""
+    negate: bool
+    """Whether the YAML's `negate` was set (p = shade instead of 1 - shade; not in raw mode)."""
+    free_thresh: float
+    """p below this is free."""
+    occupied_thresh: float
+    """p above this is occupied (between the thresholds: unknown in trinary mode)."""
+    unknown_as_obstacle: bool
+    """Whether every unknown cell was made an obstacle whatever the thresholds say."""
+    unknown_as_obstacle_from: str
+    """Where that came from: 'argument' (`load_map` / a `:unknown=` map spec), 'yaml' (the
+    file's `unknown_as_obstacle`) or 'default' (off)."""
+    cells: int
+    """H * W."""
+    free_cells: int
+    """Cells read as free."""
+    unknown_cells: int
+    """Unknown cells (map_server's UNKNOWN, or the unknown grey 205)."""
+    unknown_grey_cells: int
+    """Cells of the unknown grey 205 (trinary and scale modes; part of `unknown_cells`)."""
+    unknown_free_cells: int
+    """Unknown cells read as free (only the grey, when free_thresh is above its p)."""
+    unknown_free_p: float | None
+    """The largest p among the unknown cells read as free (None when there are none)."""
+    unknown: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """[H, W] bool, True on the unknown cells; rows as `Map.occupied` (row 0 = lowest y)."""
+
+    @property
+    def unknown_obstacle_cells(self) -> int:
+        """Unknown cells read as obstacles."""
+        return self.unknown_cells - self.unknown_free_cells
+
+
+def _warn_unknown_free(path: Path, reading: MapReading) -> None:
+    """One MapWarning (Python shows each message once) when unknown cells read as free."""
+    n, ft, p = reading.unknown_free_cells, reading.free_thresh, reading.unknown_free_p
+    warnings.warn(
+        f"{path}: {n} of {reading.unknown_cells} unknown cells (the grey {PIXEL_UNKNOWN} map_saver "
+        f"writes for unknown space) read as free: free_thresh {ft} is above their occupancy "
+        f"p = {p:.4f} ({reading.mode} mode, negate {int(reading.negate)}); to read them as "
+        f"obstacles add `{UNKNOWN_KEY}: true` to the YAML or load it as '{path}:unknown=obstacle'",
+        MapWarning,
+        stacklevel=3,
+    )
 
 
 # --------------------------------------------------------------------------- public I/O
 
 
-def load_map(path: str | Path) -> Map:
-    """Load a ROS map_server YAML and its PGM/PNG image as a Map (unknown cells occupied)."""
-    path = Path(path)
+def read_map(path: str | Path, unknown_as_obstacle: bool | None = None) -> tuple[Map, MapReading]:
+    """Load a map like `load_map` and say how its pixels were read (a `MapReading`)."""
+    path = resolve_map_path(path)
     meta = _parse_map_yaml(path)
     pixels = _read_pixels(meta.image, path)
-    free = _free_pixels(pixels, meta)
+    cells = _classify(pixels, meta)
+    if unknown_as_obstacle is not None:
+        forced, origin = bool(unknown_as_obstacle), "argument"
+    elif meta.unknown_as_obstacle is not None:
+        forced, origin = meta.unknown_as_obstacle, "yaml"
+    else:
+        forced, origin = False, "default"
+    free = cells.free & ~cells.unknown if forced else cells.free
+    unknown_free = cells.unknown & free
+    reading = MapReading(
+        image=str(meta.image),
+        mode=meta.mode,
+        negate=meta.negate,
+        free_thresh=meta.free_thresh,
+        occupied_thresh=meta.occupied_thresh,
+        unknown_as_obstacle=forced,
+        unknown_as_obstacle_from=origin,
+        cells=int(free.size),
+        free_cells=int(free.sum()),
+        unknown_cells=int(cells.unknown.sum()),
+        unknown_grey_cells=int(cells.grey.sum()),
+        unknown_free_cells=int(unknown_free.sum()),
+        unknown_free_p=float(cells.p[unknown_free].max()) if unknown_free.any() else None,
+        unknown=np.ascontiguousarray(cells.unknown[::-1]),
+    )
     if not free.any():
         raise MapError(
             path, "image", "at least one free cell", f"{meta.image} (all occupied or unknown)"
         )
+    if reading.unknown_free_cells:
+        _warn_unknown_free(path, reading)
     occupied = np.ascontiguousarray(~free[::-1])
-    return Map(occupied, meta.resolution, meta.origin, name=path.stem, source=str(path))
+    return Map(occupied, meta.resolution, meta.origin, name=path.stem, source=str(path)), reading
+
+
+def load_map(path: str | Path, unknown_as_obstacle: bool | None = None) -> Map:
+    """Load a ROS map_server YAML and its PGM/PNG image as a Map (unknown cells occupied).
+
+    `path`: a YAML file (relative to the working directory) or a bundled map's name
+    (`bundled_map_names()`, e.g. `train_small`). `unknown_as_obstacle`: True makes every unknown
+    cell an obstacle whatever the thresholds say, False follows the thresholds, None (default)
+    takes the YAML's `unknown_as_obstacle` key (absent: False). Warns (`MapWarning`) when
+    unknown cells read as free; raises MapError naming the file and field at fault.
+    """
+    return read_map(path, unknown_as_obstacle)[0]
 
 
 def save_map(m: Map, yaml_path: str | Path, image_format: str = "pgm") -> Path:
