@@ -694,6 +694,13 @@ class LaunchConfig:
     """Number of processes (default $JAX_NUM_PROCESSES)."""
     process_id: int | None = None
     """This process's index in [0, num_processes) (default $JAX_PROCESS_ID)."""
+    collective_timeout_s: float | None = None
+    """Multi-process runs: seconds one chunk of the training loop (its collectives, metrics,
+    periodic evaluation and checkpoint; a chunk that compiles is not timed) may take before
+    this process decides another one hangs, prints how to resume every process and exits with
+    status 5 (default 600: many times a slow chunk plus a large checkpoint write, so that a
+    working cluster never trips it; a dead process is noticed sooner, by its closed
+    connections or its missing heartbeats)."""
 
     def flags(self) -> tuple[str, ...]:
         """The command-line flags that give these settings (for a printed resume command)."""

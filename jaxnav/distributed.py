@@ -16,13 +16,30 @@ use gloo), after which `jax.devices()` lists every process's devices and each pr
 robots of its own shards. `owns_folder` decides which process writes a possibly shared run folder;
 `to_local` gives every process its own copy of replicated outputs (the trained parameters);
 `RunCheckpointer` checkpoints a multi-process run (gathered, then written by process 0).
+
+Failures of a multi-process run (`FailureGuard`): when a process dies (a collective fails, or
+JAX's coordination service reports a task that stopped sending heartbeats or a lost leader) or a
+collective hangs past `LaunchConfig.collective_timeout_s`, every other process prints one line
+(the lost process if known, the last good checkpoint, the command that resumes every process)
+and exits with LOST_PROCESS; the native runtime's messages and stack traces go to
+RUN/process-I.log instead of the terminal.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import dataclasses
+import inspect
 import json
 import os
+import re
 import secrets
+import shlex
+import signal
+import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +52,17 @@ DATA_AXIS = "data"
 
 ENV_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
 """Environment variables read when the corresponding train.py flag is not given."""
+
+LOST_PROCESS = 5
+"""Exit status of a process whose multi-process run lost a process or timed out in a collective."""
+
+HEARTBEAT_TIMEOUT_S = 60
+"""Seconds without heartbeats after which JAX's coordination service declares a process dead
+(JAX's default is 100): short enough that the others end within 90 s of a death that no
+collective notices (a machine gone without closing its connections), long enough for a busy host."""
+
+DEFAULT_COLLECTIVE_TIMEOUT_S = 600.0
+"""`LaunchConfig.collective_timeout_s` when unset: see there."""
 
 
 def initialize(
@@ -71,8 +99,16 @@ def initialize(
         # Cross-process collectives of the CPU backend (tests, CPU clusters) need gloo.
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     # Unset values are filled by JAX's cluster detection (SLURM, Open MPI, ...) or refused.
-    jax.distributed.initialize(coordinator, num_processes, process_id)
+    extra = {}
+    if "heartbeat_timeout_seconds" in inspect.signature(jax.distributed.initialize).parameters:
+        extra["heartbeat_timeout_seconds"] = HEARTBEAT_TIMEOUT_S
+    jax.distributed.initialize(coordinator, num_processes, process_id, **extra)
     return True
+
+
+def is_multi_process() -> bool:
+    """Whether this run has several processes (call after `initialize`)."""
+    return jax.process_count() > 1
 
 
 def data_mesh(devices=None) -> Mesh:
@@ -284,3 +320,195 @@ def _broadcast_json(value: Any) -> Any:
     size = int(multihost_utils.broadcast_one_to_all(np.asarray(0 if data is None else data.size)))
     raw = _broadcast_array(data if data is not None else np.zeros(size, np.uint8))
     return json.loads(raw.tobytes().decode())
+
+
+def _allgather_json(value: Any) -> list:
+    """Every process's JSON-able value, in process order (every process must call it)."""
+    from jax.experimental import multihost_utils
+
+    data = np.frombuffer(json.dumps(value).encode(), np.uint8)
+    sizes = np.asarray(multihost_utils.process_allgather(np.asarray(data.size, np.int32)))
+    padded = np.zeros(int(sizes.max()), np.uint8)
+    padded[: data.size] = data
+    raw = np.asarray(multihost_utils.process_allgather(padded)).reshape(len(sizes), -1)
+    return [json.loads(row[:n].tobytes().decode()) for row, n in zip(raw, sizes, strict=True)]
+
+
+COLLECTIVE_FAILURE = re.compile(
+    r"gloo|nccl|connection (reset|refused|closed)|socket closed|broken pipe|unavailable|"
+    r"deadline_exceeded|coordination service|heartbeat",
+    re.IGNORECASE,
+)
+"""What the text of an exception raised by a failed cross-process collective matches."""
+
+_ABORT_HANDLER_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_int)
+
+
+class FailureGuard:
+    """Ends this process cleanly when its multi-process run loses a process or hangs.
+
+    Created by `jaxnav.run.loop.start` once the run folder exists (every process, at the same
+    point: it gathers the processes' run folders). From then on:
+
+    - file descriptor 2 (the native runtime's messages, C++ stack traces) goes to
+      RUN/process-I.log, Python's `sys.stderr` to the original stderr;
+    - a SIGABRT handler turns the coordination service's abort (a process stopped sending
+      heartbeats, HEARTBEAT_TIMEOUT_S, or the leader, process 0, is gone) into `fail`;
+    - `fail_on(err)` does the same for an exception of a failed collective (train's caller);
+    - a watchdog thread calls `fail` when the deadline set by `arm` (every chunk of the
+      training loop) passes before the next `arm` / `disarm`; `paused()` suspends it until
+      the next `arm` (a chunk that compiles).
+
+    `fail` prints one line to the original stderr: the lost process (if known), the last
+    iteration done (`iteration`), the last good checkpoint (`saved`), this process's native
+    log, and the command that resumes every process; then `os._exit(LOST_PROCESS)` (no atexit
+    hooks: a shutdown barrier would wait for the lost process).
+    """
+
+    def __init__(self, run_dir: Path, launch: Any, timeout_s: float | None = None):
+        self.me, self.count = jax.process_index(), jax.process_count()
+        self.launch = launch
+        self.timeout_s = float(
+            timeout_s
+            if timeout_s is not None
+            else getattr(launch, "collective_timeout_s", None) or DEFAULT_COLLECTIVE_TIMEOUT_S
+        )
+        self.folders = [Path(f) for f in _allgather_json(str(Path(run_dir).absolute()))]
+        self.log_path = Path(run_dir) / f"process-{self.me}.log"
+        self.iteration: int | None = None
+        self.saved: int | None = None
+        self._lock = threading.Lock()
+        self._deadline: float | None = None
+        self._what = ""
+        self._wake = threading.Event()
+        self._stderr_fd = self._redirect_native_stderr()
+        self._install_abort_handler()
+        threading.Thread(target=self._watch, name="jaxnav-watchdog", daemon=True).start()
+
+    # --- the native layer's stderr and abort ---------------------------------------------
+    def _redirect_native_stderr(self) -> int:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        log = os.open(self.log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        os.dup2(log, 2)
+        os.close(log)
+        sys.stderr = open(saved, "w", buffering=1, closefd=False)  # noqa: SIM115 - for the run
+        return saved
+
+    def _install_abort_handler(self) -> None:
+        def on_abort(signum):
+            self._on_abort()
+
+        self._abort_handler = _ABORT_HANDLER_TYPE(on_abort)  # kept alive with the guard
+        libc = ctypes.CDLL(None)
+        libc.signal.restype = ctypes.c_void_p
+        libc.signal.argtypes = [ctypes.c_int, ctypes.c_void_p]
+        libc.signal(signal.SIGABRT, ctypes.cast(self._abort_handler, ctypes.c_void_p))
+
+    def _on_abort(self) -> None:
+        """SIGABRT (the coordination service's fatal error, or any native abort)."""
+        time.sleep(0.2)  # let the native side finish writing its message to the log
+        try:
+            with self.log_path.open("rb") as f:
+                f.seek(max(0, f.seek(0, os.SEEK_END) - 20000))
+                tail = f.read().decode(errors="replace")
+        except OSError:
+            tail = ""
+        if "distributed service detected fatal errors" not in tail and "PollForError" not in tail:
+            self._print(
+                f"train.py: error: the native runtime aborted this process (process {self.me}); "
+                f"its message is in {self.log_path}"
+            )
+            os._exit(134)
+        unhealthy = re.search(r"stopped sending heartbeats\):\s*([\d\s,]+)", tail)
+        if unhealthy:
+            lost = ", ".join(re.findall(r"\d+", unhealthy.group(1)))
+            self.fail("it stopped sending heartbeats", lost=lost)
+        if "leader task" in tail or "Socket closed" in tail:
+            self.fail("the coordination service of process 0 is gone", lost="0")
+        self.fail("the coordination service reported a failed process")
+
+    # --- the watchdog ----------------------------------------------------------------
+    def arm(self, what: str) -> None:
+        """(Re)start the deadline: `fail` unless `arm` / `disarm` comes within the timeout."""
+        self._what, self._deadline = what, time.monotonic() + self.timeout_s
+        self._wake.set()
+
+    def disarm(self) -> None:
+        self._deadline = None
+
+    @contextlib.contextmanager
+    def paused(self):
+        """No deadline inside nor after, until the next `arm`: the other processes may still be
+        compiling when this one has finished, and this one waits for them in the chunk's
+        collectives."""
+        self._deadline = None
+        yield
+
+    def _watch(self) -> None:
+        while True:
+            deadline = self._deadline
+            if deadline is None:
+                self._wake.wait(1.0)
+                self._wake.clear()
+                continue
+            if time.monotonic() >= deadline and self._deadline == deadline:
+                self.fail(
+                    f"{self._what} did not finish within the collective timeout of "
+                    f"{self.timeout_s:g} s (--collective-timeout-s): a process is stopped or hung"
+                )
+            time.sleep(min(0.5, max(0.01, deadline - time.monotonic())))
+
+    # --- failing ---------------------------------------------------------------------
+    def is_collective_failure(self, err: BaseException) -> bool:
+        """Whether `err` looks like the failure of a cross-process collective."""
+        return bool(COLLECTIVE_FAILURE.search(f"{type(err).__name__}: {err}"))
+
+    def fail_on(self, err: BaseException) -> None:
+        """`fail` if `err` is a failed collective (else return)."""
+        if not self.is_collective_failure(err):
+            return
+        text = " ".join(str(err).split())
+        cause = re.sub(r"^.*\] ", "", text)[:160] or type(err).__name__
+        self.fail(
+            f"a collective failed: {cause}", lost=str(1 - self.me) if self.count == 2 else None
+        )
+
+    def resume_commands(self) -> str:
+        """The commands that resume the run, one per process."""
+        coordinator = self.launch.coordinator or os.environ.get("JAX_COORDINATOR_ADDRESS")
+        if coordinator is None:
+            from jax._src import distributed as jax_distributed
+
+            coordinator = getattr(jax_distributed.global_state, "coordinator_address", None)
+        parts = []
+        for i in range(self.count):
+            launch = dataclasses.replace(
+                self.launch, coordinator=coordinator, num_processes=self.count, process_id=i
+            )
+            folder = str(self.folders[i]) if i < len(self.folders) else "RUN"
+            cmd = shlex.join(["python", "train.py", "--resume", folder, *launch.flags()])
+            parts.append(f"(process {i}) {cmd}")
+        return "; ".join(parts)
+
+    def fail(self, cause: str, lost: str | None = None) -> None:
+        """Print the one line and end this process with LOST_PROCESS (does not return)."""
+        with self._lock:
+            who = f"process {lost}" if lost else "a peer process"
+            at = f" after iteration {self.iteration}" if self.iteration is not None else ""
+            where = (
+                str(self.folders[0] / "checkpoints" / str(self.saved))
+                if self.saved is not None
+                else "none written (the run starts from the beginning)"
+            )
+            self._print(
+                f"train.py: error: process {self.me} of {self.count} stops: lost {who} ({cause})"
+                f"{at}; last good checkpoint: {where}; native log: {self.log_path}. Resume by "
+                f"starting all {self.count} processes again: {self.resume_commands()}"
+            )
+            os._exit(LOST_PROCESS)
+
+    def _print(self, line: str) -> None:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+        os.write(self._stderr_fd, f"\n{line}\n".encode())

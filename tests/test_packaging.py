@@ -158,6 +158,10 @@ def test_installed_wheel_trains_from_an_empty_folder_on_its_own_maps(built) -> N
     clone = [p for p in opened if p.is_relative_to(ROOT) and not p.is_relative_to(ours)]
     assert not clone, clone  # nothing read from the clone
     assert sorted(p.name for p in empty.iterdir()) == ["run"]  # nothing else written here
+    for name, flag in (("jaxnav-train", "--env.max-range"), ("jaxnav-eval", "--map")):
+        exe = venv / ("Scripts" if os.name == "nt" else "bin") / name
+        shown = run([str(exe), "--help"], cwd=empty, env=env).stdout
+        assert shown.startswith("usage:") and flag in shown, (name, shown[:400])
 
 
 # --------------------------------------------------------------------------- release files
@@ -193,5 +197,5 @@ def test_constraints_pin_the_dependencies_and_ci_uses_them() -> None:
     assert {"jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy", "pytest"} <= names
     assert {"ruff", "stable-baselines3", "rosbags", "tensorboardx", "gymnasium"} <= names
     ci = (ROOT / ".ci" / "run").read_text()
-    assert "pip install --quiet -c constraints.txt -e '.[dev,sb3,deploy]'" in ci
+    assert "pip install --quiet -c constraints.txt -e '.[dev,sb3,deploy,tb]'" in ci
     assert "ruff check ." in ci and "python -m pytest -q" in ci

@@ -126,9 +126,23 @@ def test_every_setting_is_a_flag_that_reaches_config_json(tmp_path: Path) -> Non
     """Nested env / agent / reward flags land in the run folder's config.json."""
     run = tmp_path / "run"
     train(
-        "--preset", "smoke", "--env.max-range", "10", "--agent.critic-lr", "1e-4",
-        "--agent.gamma", "0.95", "--env.reward-constants.r-arrive", "120", "--total-steps",
-        "80", "--warmup-steps", "80", *NO_FINAL_EVAL, "--out", str(run),
+        "--preset",
+        "smoke",
+        "--env.max-range",
+        "10",
+        "--agent.critic-lr",
+        "1e-4",
+        "--agent.gamma",
+        "0.95",
+        "--env.reward-constants.r-arrive",
+        "120",
+        "--total-steps",
+        "80",
+        "--warmup-steps",
+        "80",
+        *NO_FINAL_EVAL,
+        "--out",
+        str(run),
     )
     config = json.loads((run / "config.json").read_text())
     env, agent = config["train"]["env"], config["train"]["agent"]
@@ -144,9 +158,17 @@ def test_help_shows_the_chosen_presets_values_and_no_measurements() -> None:
         proc = train("--preset", preset, "--help")
         text = " ".join(proc.stdout.replace("│", " ").split())  # without tyro's box lines
         assert f"--num-envs INT Robots stepping in lockstep. (default: {num_envs})" in text
-        for flag in ("--env.max-range", "--agent.critic-lr", "--agent.gamma", "--agent.tau",
-                     "--env.reward-constants.r-arrive", "--agent.exploration-noise",
-                     "--env.radius", "--resume", "--out"):
+        for flag in (
+            "--env.max-range",
+            "--agent.critic-lr",
+            "--agent.gamma",
+            "--agent.tau",
+            "--env.reward-constants.r-arrive",
+            "--agent.exploration-noise",
+            "--env.radius",
+            "--resume",
+            "--out",
+        ):
             assert flag in text, flag
         assert "SPEC" not in text and not re.search(r"\d %|\d%", text), "a measurement in help"
     assert parse(["--preset", "paper"]).train.agent.hidden == (512, 512, 512)

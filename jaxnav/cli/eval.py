@@ -20,8 +20,8 @@ DESCRIPTION = (
     "Evaluate a trained navigation policy by the paper's protocol (§8 of docs/paper.md).\n\n"
     "Give either --run RUN (its config.json and newest checkpoint, or --checkpoint N) or --actor "
     "actor.npz with at least one --map. Per map, trial t uses start/goal pair t mod P and its own "
-    "key folded from (--seed, t); the policy is deterministic. Writes {\"maps\": {stem: "
-    "EvalRecord}, \"provenance\": {...}} as JSON and prints a Markdown table. Bad input exits "
+    'key folded from (--seed, t); the policy is deterministic. Writes {"maps": {stem: '
+    'EvalRecord}, "provenance": {...}} as JSON and prints a Markdown table. Bad input exits '
     "with status 2 before anything is compiled or written."
 )
 """The head of `--help`."""

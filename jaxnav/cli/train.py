@@ -103,8 +103,11 @@ def _base(argv: list[str]) -> TrainArgs:
                     "--resume continues it with the settings in its config.json"
                 )
         return TrainArgs(
-            saved.train, saved.run.replace(out=None), preset=saved.preset,
-            fidelity=saved.fidelity, resume=known.resume,
+            saved.train,
+            saved.run.replace(out=None),
+            preset=saved.preset,
+            fidelity=saved.fidelity,
+            resume=known.resume,
         )
     preset = known.preset if known.preset in PRESETS else "default"
     if known.preset is not None and known.preset not in PRESETS:
@@ -124,7 +127,10 @@ def parse(argv: list[str] | None = None) -> TrainArgs:
     base = _base(argv)
     try:
         args = tyro.cli(
-            TrainArgs, default=base, args=argv, description=description(base.preset),
+            TrainArgs,
+            default=base,
+            args=argv,
+            description=description(base.preset),
             prog="train.py",
         )
     except ValueError as err:  # a config's own validation (ConfigError is a ValueError)
@@ -140,9 +146,7 @@ def check(cfg: TrainConfig) -> None:
     if not cfg.total_steps and not cfg.total_episodes:
         raise ConfigError("set --total-steps or --total-episodes (one of them must be > 0)")
     if cfg.env.reward not in available_rewards():
-        raise ConfigError(
-            f"--env.reward {cfg.env.reward!r}: expected one of {available_rewards()}"
-        )
+        raise ConfigError(f"--env.reward {cfg.env.reward!r}: expected one of {available_rewards()}")
     try:
         get_reward(cfg.env.reward, env=cfg.env, **cfg.env.reward_constants.overrides())
     except ValueError as err:

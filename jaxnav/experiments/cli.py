@@ -18,6 +18,7 @@ DESCRIPTION = (
 )
 """The head of `--help`."""
 
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m jaxnav.experiments",
@@ -73,5 +74,3 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     _, status = sweep(args.scale, out, args.algos, args.rewards, seeds, quiet=args.quiet)
     return status
-
-

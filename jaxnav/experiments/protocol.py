@@ -150,8 +150,6 @@ def combos(out: Path, algos, rewards, seeds) -> list[Combo]:
     return [Combo(a, r, s, out / f"{a}-{r}-seed{s}") for s in seeds for a in algos for r in rewards]
 
 
-
-
 def train_configs(combo: Combo, scale: Scale) -> tuple[TrainConfig, RunConfig]:
     """The configs a combination trains with: the scale's preset, the combination's algorithm,
     reward and seed, the three training maps, and the scale's budget and logging."""

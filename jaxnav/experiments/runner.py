@@ -241,5 +241,3 @@ def sweep(
     for name in ("tables.md", "results.json", "reward_curves.png"):
         print(f"  {out / name}")
     return doc, status
-
-

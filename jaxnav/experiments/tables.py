@@ -373,5 +373,3 @@ def report(
     (out / "tables.md").write_text(markdown(doc))
     plot_reward_curves(out, todo, rewards, scale.curve_window, out / "reward_curves.png")
     return doc
-
-

@@ -3,7 +3,10 @@
 drive it chunk by chunk (progress bar, metrics, TensorBoard, periodic evaluation, checkpoints,
 signals), then export the actor, draw the learning curve, evaluate on the training maps (a line
 per map as it starts and finishes) and write summary.json. A disk that fills up stops the run
-with exit 4, the last finished checkpoint kept.
+with exit 4, the last finished checkpoint kept. In a multi-process run, a lost process or a
+collective that hangs past `--collective-timeout-s` ends every other process with one line (the
+last good checkpoint, the command that resumes every process) and exit 5
+(`jaxnav.distributed.FailureGuard`).
 
 `start(cfg, run)` (folder, signals, multi-host start, then `train`) is the Python API that the
 command line (`jaxnav.cli.train`) and the paper sweep (`jaxnav.experiments`) call; both return
@@ -12,6 +15,7 @@ the process exit status (see EXIT_CODES).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import shlex
@@ -42,12 +46,18 @@ from jaxnav.run.signals import StopSignal
 DISK_FULL = 4
 """Exit status of a run whose disk filled up (or whose file-size limit was reached) mid-run."""
 
+LOST_PROCESS = 5
+"""Exit status of the processes of a multi-process run that lost one of its processes (or whose
+collective timed out); `jaxnav.distributed.LOST_PROCESS`."""
+
 EXIT_CODES = {
     0: "done",
     2: "bad settings, a run folder that cannot be written or resumed, or too little memory/disk",
     3: "non-finite loss or parameters (the last good checkpoint is kept)",
     DISK_FULL: "the disk filled up during the run (the last finished checkpoint is kept; "
     "resumable once there is room)",
+    LOST_PROCESS: "multi-process run: a process was lost or a collective timed out "
+    "(--collective-timeout-s); resumable by starting every process with --resume",
     130: "stopped by SIGINT (resumable)",
     143: "stopped by SIGTERM (resumable)",
 }
@@ -70,8 +80,10 @@ class ChunkPrograms:
     jitted `trainer.run` would run, so the numbers are those of `trainer.run(runner, n)`.
     """
 
-    def __init__(self, trainer, say=_say):
+    def __init__(self, trainer, say=_say, guard=None):
         self.trainer, self.say = trainer, say
+        self.guard = guard
+        """A multi-process run's `FailureGuard`, whose watchdog pauses while compiling."""
         self.compiled: dict[int, object] = {}
         self.seconds = 0.0
         """Seconds spent compiling in this process."""
@@ -85,7 +97,8 @@ class ChunkPrograms:
                 f"{'' if first else ', the last chunk'})..."
             )
             start = time.perf_counter()
-            self.compiled[n] = self.trainer.run.lower(runner, n).compile()
+            with self.guard.paused() if self.guard is not None else contextlib.nullcontext():
+                self.compiled[n] = self.trainer.run.lower(runner, n).compile()
             took = time.perf_counter() - start
             self.seconds += took
             self.say(f"train.py: compiled in {took:.1f} s")
@@ -136,6 +149,10 @@ def start(
                 f"--out {run.out} and --resume {resume} name different folders; --resume alone "
                 "continues a run in its folder"
             )
+        if launch.collective_timeout_s is not None and not launch.collective_timeout_s > 0:
+            raise ValueError(
+                f"--collective-timeout-s must be > 0, got {launch.collective_timeout_s}"
+            )
         # Before anything touches a device; a multi-host run waits here for all its processes.
         distributed.initialize(launch.coordinator, launch.num_processes, launch.process_id)
         distributed.check_run(cfg.num_envs, cfg.agent.batch_size)
@@ -151,6 +168,8 @@ def start(
     except OSError as err:
         print(f"train.py: error: run folder {run_dir} is not writable: {err}", file=sys.stderr)
         return 2
+    # A multi-process run: a lost process or a hung collective ends this one with one line.
+    guard = distributed.FailureGuard(run_dir, launch) if distributed.is_multi_process() else None
     if not distributed.owns_folder(run_dir):
         # A lower-numbered process writes this shared folder; this one trains in lockstep with
         # it (same work, same results) and writes into a scratch folder removed at exit.
@@ -170,7 +189,12 @@ def start(
             launch=launch,
             maps=maps,
             eval_maps=eval_maps,
+            guard=guard,
         )
+    except Exception as err:
+        if guard is not None:
+            guard.fail_on(err)  # a failed collective: one line and exit LOST_PROCESS
+        raise
     finally:
         stop.release()
 
@@ -187,6 +211,7 @@ def train(
     launch: LaunchConfig | None = None,
     maps: list | None = None,
     eval_maps: list | None = None,
+    guard=None,
 ) -> int:
     """Run (or, with `resume`, continue) training into `run_dir`, then export, plot and evaluate;
     returns the exit status (EXIT_CODES).
@@ -196,7 +221,8 @@ def train(
     recorded in config.json. `stop`: its signal ends the run at the next chunk boundary with a
     checkpoint (exit 130/143). `launch`: this process's multi-host settings, for the resume
     command printed then. `maps` / `eval_maps`: the loaded Maps of `cfg.maps` / `run.eval_maps`
-    (loaded here when None).
+    (loaded here when None). `guard`: a multi-process run's `distributed.FailureGuard`, told
+    the iteration and last checkpoint, its watchdog armed for every chunk.
     """
     import jax
     from tqdm import tqdm
@@ -290,6 +316,8 @@ def train(
                 print(f"train.py: warning: skipped unusable checkpoint {skipped}", file=sys.stderr)
             keep_rows = int(meta["metrics_rows"])
             last_saved = int(runner.iteration)
+            if guard is not None:
+                guard.iteration = guard.saved = last_saved
             if meta.get("light"):
                 print("train.py: resuming from a light checkpoint (no replay buffer): not exact")
             print(
@@ -309,7 +337,7 @@ def train(
         tb = TensorBoardLog.open(
             run_dir, int(runner.env_steps) if keep_rows is not None else None, say=_say
         )
-        programs = ChunkPrograms(trainer)
+        programs = ChunkPrograms(trainer, guard=guard)
 
         chunk = run.log_every
         ckpt_every = math.ceil(run.checkpoint_every / chunk) * chunk
@@ -322,6 +350,9 @@ def train(
             dynamic_ncols=True,
         )
         while True:
+            if guard is not None:  # this chunk, with its collectives, must end in time
+                guard.iteration = int(runner.iteration)
+                guard.arm(f"the chunk after iteration {guard.iteration}")
             if distributed.stop_everywhere(stop):  # all processes stop at the same chunk
                 break
             done_iters = int(runner.iteration)
@@ -333,6 +364,8 @@ def train(
             chunk_start = time.time()
             runner, metrics = programs(runner, n)
             row = summarise_chunk(metrics, trainer.loss_names, runner)
+            if guard is not None:
+                guard.iteration = int(runner.iteration)
             if not learner_is_finite(row, trainer.loss_names, runner):
                 bar.close()
                 print(
@@ -363,6 +396,8 @@ def train(
                     int(runner.iteration), runner, _ckpt_meta(runner, log), run.light_checkpoints
                 )
                 last_saved = int(runner.iteration)
+                if guard is not None:
+                    guard.saved = last_saved
             fault_point("pause-after-chunk", int(runner.iteration), stop=lambda: stop.requested)
         bar.close()
         if tb is not None:
@@ -371,6 +406,10 @@ def train(
         if int(runner.iteration) not in (0, last_saved):  # not saved at this iteration yet
             writing = f"checkpoint {ckpt_dir / str(int(runner.iteration))}"
             ckpt.save(int(runner.iteration), runner, _ckpt_meta(runner, log), run.light_checkpoints)
+            if guard is not None:
+                guard.saved = int(runner.iteration)
+        if guard is not None:
+            guard.disarm()
         saved = ckpt.latest_step()
         ckpt.close()
         ckpt = None
