@@ -651,6 +651,8 @@ def env_config_from_dict(doc: Any, where: str = "env") -> EnvConfig:
             )
         return EnvConfig(**kwargs)
     except (TypeError, ValueError) as err:
+        if str(err).startswith(where):  # already names the file and section
+            raise
         raise ConfigError(f"{where}: {err}") from err
 
 
@@ -667,7 +669,7 @@ def train_config_from_dict(doc: Any, where: str = "config.json: train") -> Train
         kwargs["env"] = env
         return TrainConfig(**kwargs)
     except (TypeError, ValueError) as err:
-        if isinstance(err, ConfigError):
+        if str(err).startswith(where):  # already names the file and section
             raise
         raise ConfigError(f"{where}: {err}") from err
 
@@ -677,7 +679,7 @@ def run_config_from_dict(doc: Any, where: str = "config.json: run") -> RunConfig
     try:
         return RunConfig(**_fields_of(RunConfig, doc, where))
     except (TypeError, ValueError) as err:
-        if isinstance(err, ConfigError):
+        if str(err).startswith(where):  # already names the file and section
             raise
         raise ConfigError(f"{where}: {err}") from err
 

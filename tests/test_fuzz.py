@@ -378,3 +378,94 @@ def test_fuzz_eval_flags_fail_cleanly_before_compiling(cli_sandbox, argv: list[s
     assert set(_files_under(folder)) == before, f"{argv} left files behind"
     for p in reached:
         assert p.cfg.trials >= 1 and p.maps and math.isfinite(p.env_cfg.max_range)
+
+
+# --------------------------------------------------------------------------- config.json
+
+JSON_LEAVES = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=6),
+    st.lists(st.integers(-3, 600), max_size=3),
+)
+
+
+def _config_document() -> dict:
+    """A real config.json document (the smoke preset's), as `train.py` writes it."""
+    import json
+
+    from jaxnav.config import PRESETS, config_to_dict
+
+    smoke = PRESETS["smoke"]
+    return json.loads(
+        json.dumps(
+            {
+                "train": config_to_dict(smoke.train),
+                "run": config_to_dict(smoke.run),
+                "preset": "smoke",
+                "fidelity": "default",
+                "run_format": 1,
+            }
+        )
+    )
+
+
+def _paths(doc: object, prefix: tuple = ()) -> list[tuple]:
+    """Every key path of a nested dict document."""
+    if not isinstance(doc, dict):
+        return []
+    out = []
+    for key, value in doc.items():
+        out.append((*prefix, key))
+        out += _paths(value, (*prefix, key))
+    return out
+
+
+@st.composite
+def config_edits(draw) -> object:
+    """A config.json document with fields replaced, removed or added, or not JSON at all."""
+    doc = _config_document()
+    if draw(st.integers(0, 9)) == 0:
+        return draw(st.one_of(st.text(max_size=60), st.binary(max_size=60)))
+    paths = _paths(doc)
+    for _ in range(draw(st.integers(1, 4))):
+        path = draw(st.sampled_from(paths))
+        parent = doc
+        for key in path[:-1]:
+            parent = parent.get(key) if isinstance(parent, dict) else None
+        if not isinstance(parent, dict):
+            continue
+        action = draw(st.integers(0, 3))
+        if action == 0:
+            parent.pop(path[-1], None)
+        elif action == 1:
+            parent[draw(st.text(max_size=8))] = draw(JSON_LEAVES)
+        else:
+            parent[path[-1]] = draw(JSON_LEAVES)
+    return doc
+
+
+@given(doc=config_edits())
+def test_fuzz_config_json_gives_configs_or_config_error(doc: object) -> None:
+    """A damaged run folder's config.json reads as valid configs or raises ConfigError naming
+    config.json (its callers name the folder: `cannot resume RUN: ...`, `--run: ...`); never
+    another exception."""
+    import json
+
+    from jaxnav.config import ConfigError, RunConfig, TrainConfig
+    from jaxnav.run.folder import read_config
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "config.json"
+        if isinstance(doc, bytes):
+            path.write_bytes(doc)
+        else:
+            path.write_text(doc if isinstance(doc, str) else json.dumps(doc))
+        try:
+            saved = read_config(Path(tmp))
+        except ConfigError as err:
+            assert "config.json" in str(err), err
+            return
+    assert isinstance(saved.train, TrainConfig) and isinstance(saved.run, RunConfig)

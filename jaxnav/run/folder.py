@@ -306,7 +306,7 @@ def read_config(run_dir: Path) -> SavedRun:
     if not isinstance(doc, dict) or not isinstance(doc.get("train"), dict):
         raise ConfigError(f"{path}: expected a JSON object with a 'train' section")
     preset = doc.get("preset", "default")
-    if preset not in PRESETS:
+    if not isinstance(preset, str) or preset not in PRESETS:
         raise ConfigError(f"{path}: preset {preset!r} is not one of {tuple(PRESETS)}")
     train = train_config_from_dict(doc["train"], f"{path}: train")
     if "run" in doc:
