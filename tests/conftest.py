@@ -22,4 +22,7 @@ settings.register_profile("ci", max_examples=40, deadline=None, suppress_health_
 settings.register_profile(
     "long", max_examples=1000, deadline=None, suppress_health_check=_FUZZ_HEALTH
 )
+settings.register_profile(  # the soak run of each input kind, recorded in docs/guide.md
+    "soak", max_examples=10_000, deadline=None, suppress_health_check=_FUZZ_HEALTH
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
