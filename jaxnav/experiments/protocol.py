@@ -9,10 +9,8 @@ from typing import Any
 
 from jaxnav.config import PRESETS, RunConfig, TrainConfig
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-MAPS_DIR = REPO_ROOT / "maps"
 TRAIN_MAPS = ("train_small", "train_medium", "train_large")
-"""Training maps (§9 of docs/paper.md), as stems under maps/."""
+"""Training maps (§9 of docs/paper.md), as bundled map names (they load from any folder)."""
 TEST_MAPS = ("test_1", "test_2", "test_3")
 """Test maps of Tables 3 and 4 (default fidelity)."""
 SIM2SIM_MAPS = ("sim2sim_1", "sim2sim_2")
@@ -136,15 +134,6 @@ class Combo:
         return self.run_dir / "eval_sim2sim.json"
 
 
-def map_path(stem: str) -> str:
-    """maps/<stem>.yaml, relative to the working folder when it holds the repository's maps."""
-    p = MAPS_DIR / f"{stem}.yaml"
-    try:
-        return str(p.relative_to(Path.cwd()))
-    except ValueError:
-        return str(p)
-
-
 def combos(out: Path, algos, rewards, seeds) -> list[Combo]:
     """The sweep's combinations in run order: seed, then algo, then reward."""
     return [Combo(a, r, s, out / f"{a}-{r}-seed{s}") for s in seeds for a in algos for r in rewards]
@@ -160,7 +149,7 @@ def train_configs(combo: Combo, scale: Scale) -> tuple[TrainConfig, RunConfig]:
         env=env,
         agent=agent,
         seed=combo.seed,
-        maps=tuple(map_path(s) for s in TRAIN_MAPS),
+        maps=TRAIN_MAPS,
         **scale.train,
     )
     run = preset.run.replace(

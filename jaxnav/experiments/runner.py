@@ -22,7 +22,6 @@ from jaxnav.experiments.protocol import (
     Combo,
     Scale,
     combos,
-    map_path,
     train_configs,
 )
 from jaxnav.experiments.tables import report
@@ -142,7 +141,7 @@ def evaluate_combo(combo: Combo, scale: Scale, which: str) -> int:
     try:
         evaluate_run(
             combo.run_dir,
-            [map_path(s) for s in stems],
+            list(stems),
             trials=trials,
             max_steps=scale.eval_max_steps,
             fidelity=fidelity,
