@@ -17,7 +17,7 @@ def test_bench_help_lists_every_benchmark_with_one_line(capsys):
 
     assert main(["--help"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    names = {"env", "learner", "eval", "gpu", "scaling", "soak"}
+    names = {"env", "learner", "eval", "gpu", "parts", "scaling", "soak"}
     assert set(BENCHMARKS) == names
     listed = [line.split()[0] for line in lines if line.startswith("  ")]
     assert sorted(listed) == sorted(names)
@@ -51,6 +51,23 @@ def test_bench_env_quick_prints_json_with_positive_jaxnav_numbers():
     assert fits["state_bytes"] > 0 and fits["map_bank_bytes"] > 0
     assert isinstance(fits["fits"], bool)
     assert doc["machine"]["jax"]
+
+
+def test_bench_parts_times_every_part_of_the_step(capfd):
+    from jaxnav.bench import parts
+
+    # Two cheap parts (the full step's compile would dominate a test).
+    argv = ["--maps", "procedural:boxes:size=8", "--robots", "4", "--calls", "1"]
+    argv += ["--repeats", "1", "--warm-steps", "0", "--parts", "integrate", "reward"]
+    assert parts.main(argv) == 0
+    doc = json.loads(capfd.readouterr().out)
+    assert doc["bench"] == "parts" and doc["num_robots"] == 4
+    (entry,) = doc["maps"]
+    assert entry["map"] == "procedural:boxes:size=8" and entry["map_m"] == [8.0, 8.0]
+    assert set(entry["parts"]) == {"integrate", "reward"}
+    for p in entry["parts"].values():
+        assert p["robot_calls_per_s"] > 0 and p["us_per_robot"] > 0
+        assert p["share_of_step"] is None  # the step was not timed
 
 
 def test_sac_update_flop_count_matches_hand_count():
