@@ -394,7 +394,6 @@ class AgentConfig:
         return dataclasses.replace(self, **changes)
 
 
-
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run needs besides the maps' contents."""
@@ -478,8 +477,6 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
 
-
-
 TRAIN_MAPS = ("train_small", "train_medium", "train_large")
 """The bundled training maps (§9) by name (found from any folder), trained on by every preset but
 smoke."""
@@ -544,10 +541,15 @@ class Preset:
     """One line for `--help`."""
 
 
+GLOBAL_MAPS = EnvConfig(map_schedule="global")
+"""The env of the presets that train on several maps: the paper's schedule, a new map after
+every `map_switch_episodes` (500) episodes counted over the whole batch of robots."""
+
 PRESETS: dict[str, Preset] = {
     "default": Preset(
         TrainConfig(
             agent=AgentConfig(hidden=(256, 256), batch_size=256),
+            env=GLOBAL_MAPS,
             maps=TRAIN_MAPS,
             num_envs=32,
             updates_per_iter=2,
@@ -560,7 +562,8 @@ PRESETS: dict[str, Preset] = {
         RunConfig(),
         "a laptop CPU: 2x256 networks (faster per update on a CPU than the paper's 3x512), 32 "
         "robots, two updates per iteration, terminal rewards spread over the last 3 "
-        "transitions, 640k transitions on the three training maps",
+        "transitions, 640k transitions on the three training maps (a new map every 500 of the "
+        "batch's episodes)",
     ),
     "smoke": Preset(
         TrainConfig(
@@ -578,6 +581,7 @@ PRESETS: dict[str, Preset] = {
     "gpu": Preset(
         TrainConfig(
             agent=AgentConfig(hidden=(256, 256), batch_size=1024),
+            env=GLOBAL_MAPS,
             maps=TRAIN_MAPS,
             num_envs=1024,
             updates_per_iter=16,
@@ -593,6 +597,7 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset(
         TrainConfig(
             agent=AgentConfig(hidden=(512, 512, 512), batch_size=256),
+            env=GLOBAL_MAPS,
             maps=TRAIN_MAPS,
             num_envs=64,
             updates_per_iter=64,
@@ -662,9 +667,11 @@ def train_config_from_dict(doc: Any, where: str = "config.json: train") -> Train
     env = env_config_from_dict(doc.get("env", {}), f"{where}: env")
     try:
         # Older versions stored the action bounds in the agent too; they are the env's.
-        agent_doc = {
-            k: v for k, v in doc.get("agent", {}).items() if k not in ("v_max", "w_max")
-        } if isinstance(doc.get("agent", {}), dict) else doc.get("agent")
+        agent_doc = (
+            {k: v for k, v in doc.get("agent", {}).items() if k not in ("v_max", "w_max")}
+            if isinstance(doc.get("agent", {}), dict)
+            else doc.get("agent")
+        )
         kwargs["agent"] = AgentConfig(**_fields_of(AgentConfig, agent_doc, f"{where}: agent"))
         kwargs["env"] = env
         return TrainConfig(**kwargs)

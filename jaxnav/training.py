@@ -77,8 +77,12 @@ METRIC_NAMES = (
     "return_sum",
     "length_sum",
     "updated",
+    "map_episodes",
+    "next_map",
 )
-"""Per-iteration counters `run` returns besides the learner's losses."""
+"""Per-iteration counters `run` returns besides the learner's losses (`map_episodes`: [M]
+episodes finished on each map of the bank; `next_map`: the map the `global` schedule starts
+new episodes on after the iteration)."""
 
 
 @dataclass(frozen=True)
@@ -95,17 +99,29 @@ class Trainer:
     mesh: jax.sharding.Mesh | None = None
     """Devices the run is split over (axis `distributed.DATA_AXIS`)."""
     shardings: Any = None
-    """Runner-shaped tree of the runner's shardings (`runner_shardings`)."""
+    """Runner-shaped tree of the runner's shardings (`runner_shardings`; None for seeds)."""
+    num_seeds: int = 1
+    """Seeds trained side by side (a leading axis on every Runner leaf when > 1)."""
 
 
-def make_train(cfg: TrainConfig, maps=None, mesh: jax.sharding.Mesh | None = None) -> Trainer:
+def make_train(
+    cfg: TrainConfig, maps=None, mesh: jax.sharding.Mesh | None = None, num_seeds: int = 1
+) -> Trainer:
     """Build `init` and the jitted `run` for `cfg` (maps: Maps/paths, default `cfg.maps`).
 
     `mesh`: the 1-D device mesh robots are split over (default `distributed.data_mesh()`, every
     device); ValueError before compiling unless num_envs and batch_size divide by its size.
+    `num_seeds` > 1: `init` takes keys [num_seeds, 2] and every Runner leaf and metric has a
+    leading seed axis; seed k of the batch follows the run `init(keys[k])` alone would (to
+    float rounding: XLA may order a batched reduction differently). One device only.
     """
     mesh = distributed.data_mesh() if mesh is None else mesh
     shards = mesh.devices.size
+    if num_seeds < 1 or (num_seeds > 1 and shards > 1):
+        raise ValueError(
+            f"num_seeds must be >= 1, and 1 on a mesh of several devices; got {num_seeds} "
+            f"on {shards} device(s)"
+        )
     distributed.check_divisible(cfg.num_envs, cfg.agent.batch_size, shards)
     env_cfg = cfg.env
     if shards > 1:
@@ -197,6 +213,10 @@ def make_train(cfg: TrainConfig, maps=None, mesh: jax.sharding.Mesh | None = Non
             "return_sum": jnp.sum(jnp.where(done, ep_return, 0.0)),
             "length_sum": jnp.sum(jnp.where(done, ep_length, 0), dtype=jnp.int32),
             "updated": can_learn.astype(jnp.int32),
+            "map_episodes": jnp.zeros(params.bank.num_maps, jnp.int32)
+            .at[info["map_id"]]
+            .add(done.astype(jnp.int32)),
+            "next_map": env_state.next_map_id[0],
             **losses,
         }
         runner = Runner(
@@ -211,12 +231,24 @@ def make_train(cfg: TrainConfig, maps=None, mesh: jax.sharding.Mesh | None = Non
             episode_return=jnp.where(done, 0.0, ep_return),
             episode_length=jnp.where(done, 0, ep_length),
         )
+        if num_seeds > 1:  # one device: nothing to place (a seed batch is not sharded)
+            return runner, metrics
         return jax.lax.with_sharding_constraint(runner, shardings), metrics
 
     def run(runner: Runner, n_iters: int):
         return jax.lax.scan(iteration, runner, None, length=n_iters)
 
     whole = distributed.replicated(mesh)
+    if num_seeds > 1:
+        # Seeds as a batch axis (purejaxrl's `jit(vmap(train))`): every Runner leaf and metric
+        # gains a leading [num_seeds] axis; one program advances all the seeds in lockstep.
+        seeds_run = jax.vmap(run, in_axes=(0, None), axis_size=num_seeds)
+        run_jit = jax.jit(seeds_run, static_argnums=1, donate_argnums=0)
+        init_jit = jax.jit(jax.vmap(init, axis_size=num_seeds))
+        shardings = None
+        return Trainer(
+            cfg, env, params, agent, init_jit, run_jit, loss_names, mesh, shardings, num_seeds
+        )
     run_jit = jax.jit(run, static_argnums=1, donate_argnums=0, out_shardings=(shardings, whole))
     init_jit = jax.jit(init, out_shardings=shardings)
 

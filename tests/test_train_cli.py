@@ -65,6 +65,11 @@ def test_smoke_run_writes_the_run_folder_and_resume_and_rerun_are_exact(tmp_path
         == 15
     )
     assert summary["devices"] >= 1 and summary["processes"] == 1
+    # Episodes per map: summed from metrics.csv's per-chunk columns, equal to the run's count.
+    assert summary["episodes_per_map"] == {"train_small": summary["episodes"]}
+    header, *body = rows(whole / "metrics.csv")
+    per_chunk = [int(r[header.index("episodes_train_small")]) for r in body]
+    assert per_chunk == [int(r[header.index("chunk_episodes")]) for r in body]
     config = json.loads((whole / "config.json").read_text())
     assert config["seed"] == 0 and config["train"]["num_envs"] == 8 and config["devices"]
     policy = NumpyPolicy.load(whole / "actor.npz")

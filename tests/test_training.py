@@ -72,3 +72,64 @@ def test_bad_train_config_is_refused_before_compiling() -> None:
         TrainConfig(agent=AgentConfig(batch_size=512), buffer_size=256, num_envs=8)
     with pytest.raises(ValueError, match="num_envs"):
         TrainConfig(num_envs=0)
+
+
+def test_global_schedule_redraws_every_block_of_the_batchs_episodes() -> None:
+    """Under the `global` schedule every robot starts its next episode on the map drawn when
+    the batch's episode count last crossed a multiple of `map_switch_episodes`, and the
+    per-map episode counts add up to the episodes."""
+    from jaxnav.config import PRESETS
+    from jaxnav.run.logs import map_columns, summarise_chunk
+
+    maps = [room_with_boxes(6.0, 6.0, n_boxes=2, seed=s) for s in (3, 4, 5)]
+    cfg = smoke_cfg("sac").replace(
+        env=EnvConfig(max_steps=20, map_schedule="global", map_switch_episodes=6)
+    )
+    trainer = make_train(cfg, maps=maps)
+    runner = trainer.init(jax.random.PRNGKey(0))
+    runner, metrics = trainer.run(runner, 120)
+    m = jax.device_get(metrics)
+    per_map = m["map_episodes"]  # [iterations, maps]
+    assert per_map.shape == (120, 3)
+    np.testing.assert_array_equal(per_map.sum(axis=1), m["episodes"])
+    assert int(runner.episodes) >= 5 * 6  # several blocks, so several draws
+    assert (per_map.sum(axis=0) > 0).sum() >= 2  # more than one map was drawn
+    # Between block boundaries the map for new episodes does not change.
+    total = np.cumsum(m["episodes"])
+    block = total // 6
+    same_block = block[1:] == block[:-1]
+    assert (m["next_map"][1:][same_block] == m["next_map"][:-1][same_block]).all()
+    names = tuple(x.name for x in maps)  # all "room": the columns get the map's index
+    assert map_columns(names) == ["episodes_room_0", "episodes_room_1", "episodes_room_2"]
+    row = summarise_chunk(m, trainer.loss_names, runner, names)
+    assert sum(row[c] for c in map_columns(names)) == int(runner.episodes)
+    assert row["next_map"] in names
+    for name in ("default", "gpu", "paper"):
+        assert PRESETS[name].train.env.map_schedule == "global", name
+
+
+def test_seed_batch_matches_each_seed_trained_alone(room) -> None:
+    """`make_train(num_seeds=K)`: seed k of the batch is the run `init(PRNGKey(k))` alone makes,
+    bit for bit until the first gradient update (env, replay, exploration), then within float32
+    rounding (XLA's batched matmuls sum in another order; the drift grows slowly with training)."""
+    cfg = smoke_cfg("sac").replace(warmup_steps=160)  # 20 iterations of 8 robots
+    alone = make_train(cfg, maps=[room])
+    batch = make_train(cfg, maps=[room], num_seeds=2)
+    keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in (4, 5)])
+    runners, metrics = batch.run(batch.init(keys), 20)
+    assert batch.run._cache_size() == 1 and metrics["episodes"].shape == (2, 20)
+    runners, later = batch.run(runners, 20)
+    for k, seed in enumerate((4, 5)):
+        runner, m = alone.run(alone.init(jax.random.PRNGKey(seed)), 20)
+        for name in ("episodes", "successes", "collisions", "return_sum"):
+            np.testing.assert_array_equal(m[name], metrics[name][k], err_msg=name)
+        mine = jax.tree_util.tree_map(lambda x, k=k: x[k], runners.agent)
+        runner, m = alone.run(runner, 20)
+        assert int(m["updated"].sum()) == 20
+        np.testing.assert_array_equal(m["episodes"], later["episodes"][k])
+        for a, b in zip(
+            jax.tree_util.tree_leaves(mine), jax.tree_util.tree_leaves(runner.agent), strict=True
+        ):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-4)
+    with pytest.raises(ValueError, match="num_seeds"):
+        make_train(cfg, maps=[room], num_seeds=0)

@@ -198,8 +198,19 @@ class MapProgress(list):
             self.say(f"{self.label}: {stem} done in {time.perf_counter() - start:.1f} s")
 
 
-def summarise_chunk(metrics: dict, loss_names, runner) -> dict:
-    """One metrics row from a chunk's per-iteration arrays."""
+def map_columns(names) -> list[str]:
+    """The metrics.csv columns of episodes finished per training map: `episodes_<name>`, with
+    `_<index>` added to a name the bank holds more than once."""
+    names = list(names)
+    return [
+        f"episodes_{n}" if names.count(n) == 1 else f"episodes_{n}_{i}" for i, n in enumerate(names)
+    ]
+
+
+def summarise_chunk(metrics: dict, loss_names, runner, map_names=()) -> dict:
+    """One metrics row from a chunk's per-iteration arrays; with the bank's `map_names`, also
+    the episodes the chunk finished on each map (`map_columns`) and `next_map`, the map new
+    episodes start on at the chunk's end under the `global` schedule."""
     m = {k: np.asarray(v) for k, v in metrics.items()}
     episodes = int(m["episodes"].sum())
     per = (lambda k: float(m[k].sum()) / episodes) if episodes else (lambda k: float("nan"))
@@ -216,9 +227,28 @@ def summarise_chunk(metrics: dict, loss_names, runner) -> dict:
         "episode_length": per("length_sum"),
     }
     row["updates"] = int(updated.sum())
+    if map_names and "map_episodes" in m:
+        per_map = m["map_episodes"].sum(axis=0)
+        row.update(zip(map_columns(map_names), map(int, per_map), strict=True))
+        row["next_map"] = list(map_names)[int(m["next_map"][-1])]
     for name in loss_names:
         row[name] = float(m[name][updated].mean()) if updated.any() else float("nan")
     return row
+
+
+def episodes_per_map(metrics_csv: Path, map_names) -> dict[str, int]:
+    """Episodes finished on each training map over a run, summed from its metrics.csv (keys:
+    the `map_columns` without the `episodes_` prefix); {} when the file has no such columns."""
+    columns = map_columns(map_names)
+    totals = dict.fromkeys(columns, 0)
+    with metrics_csv.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if not set(columns) <= set(reader.fieldnames or ()):
+            return {}
+        for row in reader:
+            for c in columns:
+                totals[c] += int(row[c] or 0)
+    return {c[len("episodes_") :]: v for c, v in totals.items()}
 
 
 def learner_is_finite(row: dict, loss_names, runner) -> bool:

@@ -37,7 +37,9 @@ from jaxnav.run.logs import (
     MetricsLog,
     PeriodicEval,
     TensorBoardLog,
+    episodes_per_map,
     learner_is_finite,
+    map_columns,
     summarise_chunk,
 )
 from jaxnav.run.resources import check_resources, disk_full_message, state_size
@@ -303,6 +305,8 @@ def train(
             "episode_length",
             "updates",
             *trainer.loss_names,
+            *map_columns(trainer.env.bank.names),
+            "next_map",
         ]
         keep_rows = last_saved = None
         if resume and ckpt.latest_step() is not None:
@@ -363,7 +367,7 @@ def train(
             n = min(chunk, target_iters - done_iters) if target_iters else chunk
             chunk_start = time.time()
             runner, metrics = programs(runner, n)
-            row = summarise_chunk(metrics, trainer.loss_names, runner)
+            row = summarise_chunk(metrics, trainer.loss_names, runner, trainer.env.bank.names)
             if guard is not None:
                 guard.iteration = int(runner.iteration)
             if not learner_is_finite(row, trainer.loss_names, runner):
@@ -463,6 +467,17 @@ def _ckpt_meta(runner, log: MetricsLog) -> dict:
     }
 
 
+def map_schedule_summary(cfg: TrainConfig, episodes: int) -> dict:
+    """How the run's maps were drawn: the schedule, its block length and, for the `global`
+    schedule, how many times the batch's episode count crossed a block (each crossing draws
+    the map anew, possibly the same one)."""
+    env = cfg.env
+    out = {"schedule": env.map_schedule, "switch_episodes": env.map_switch_episodes}
+    if env.map_schedule == "global":
+        out["redraws"] = episodes // env.map_switch_episodes
+    return out
+
+
 def finish(
     cfg: TrainConfig,
     run: RunConfig,
@@ -503,6 +518,8 @@ def finish(
         "iterations": int(runner.iteration),
         "env_steps": int(runner.env_steps),
         "episodes": int(runner.episodes),
+        "episodes_per_map": episodes_per_map(run_dir / "metrics.csv", trainer.env.bank.names),
+        "map_schedule": map_schedule_summary(cfg, int(runner.episodes)),
         "compile_s": None if compile_s is None else round(compile_s, 2),
     }
     write_json_atomic(run_dir / "summary.json", summary)
