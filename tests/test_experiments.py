@@ -21,7 +21,10 @@ from jaxnav import experiments as ex
 from jaxnav.experiments import protocol, runner, tables
 
 ROOT = Path(__file__).resolve().parent.parent
-SWEEP = ["paper", "--scale", "tiny", "--algos", "sac", "--rewards", "ours", "hu"]
+SWEEP = [
+    "paper", "--scale", "tiny", "--algos", "sac", "--rewards", "ours", "hu",
+    "--seeds", "1", "--variants", "paper",
+]  # fmt: skip
 COMBOS = ("sac-ours-seed0", "sac-hu-seed0")
 
 
@@ -91,6 +94,15 @@ def test_tiny_sweep_writes_tables_results_and_figure(sweep):
     assert "## Table 4: SAC" in md and "## Table 5: sim-to-sim" in md
     assert "| Map 1 (test_1) |" in md and "SAC-Ours" in md and "[" in md
     assert "Table 5b" not in md  # the same columns as Table 5 here
+    header, *records = (out / "records.csv").read_text().splitlines()
+    assert header.split(",") == list(tables.RECORD_COLUMNS)
+    assert len(records) == len(COMBOS) * (len(ex.TEST_MAPS) + len(ex.SIM2SIM_MAPS))
+    first = dict(zip(tables.RECORD_COLUMNS, records[0].split(","), strict=True))
+    assert first["variant"] == "paper" and first["algo"] == "sac" and first["seed"] == "0"
+    assert int(first["successes"]) + int(first["collisions"]) + int(first["timeouts"]) == int(
+        first["trials"]
+    )
+    assert len(first["commit"]) in (0, 7)  # the short hash, empty outside a git checkout
     png = (out / "reward_curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
@@ -234,10 +246,43 @@ def test_bad_arguments_exit_2(capsys):
 def test_scales_table():
     assert set(ex.SCALES) == {"tiny", "quick", "full"}
     q, f = ex.SCALES["quick"], ex.SCALES["full"]
-    assert q.test_trials >= 150 and q.sim2sim_trials >= 100 and q.map_schedule == "per-robot"
+    assert (q.test_trials, q.sim2sim_trials, q.map_schedule) == (500, 200, "global")  # the paper's
     assert (f.preset, f.test_trials, f.sim2sim_trials, f.map_schedule) == (
         "paper",
         500,
         200,
         "global",
     )
+
+
+def test_the_paper_variant_delays_td3_only_and_sac_delayed_is_labelled(tmp_path):
+    """The paper's protocol: TD3 trains with the delayed terminal reward over 10 steps and SAC
+    without; the extra `sac_delayed` variant is SAC with it, in folders and columns of its own."""
+    todo = protocol.combos(tmp_path, ex.ALGOS, ["ours", "hu"], [0, 1, 2])
+    names = {c.name for c in todo}
+    assert len(todo) == 3 * (2 * 2 + 2)  # seeds x (paper: 2 algos x 2 rewards + sac_delayed)
+    assert {"td3-ours-seed2", "sac-hu-seed0", "sac_delayed-ours-seed1"} <= names
+    for c in todo:
+        cfg, _ = protocol.train_configs(c, ex.SCALES["quick"])
+        assert cfg.delayed_reward == (c.algo == "td3" or c.variant == "sac_delayed"), c.name
+        assert cfg.delayed_horizon == protocol.DELAYED_HORIZON == 10
+        assert cfg.agent.algo == c.algo and cfg.seed == c.seed
+        assert cfg.env.map_schedule == "global"
+    assert not [
+        c for c in protocol.combos(tmp_path, ["td3"], ["ours"], [0]) if c.variant != "paper"
+    ]
+    with pytest.raises(ValueError, match="unknown variants"):
+        protocol.combos(tmp_path, ex.ALGOS, ["ours"], [0], variants=["nope"])
+    rec = {"trials": 10, "successes": 6, "collisions": 3, "timeouts": 1}
+    combo = {
+        "algo": "sac",
+        "reward": "ours",
+        "variant": "sac_delayed",
+        "seed": 1,
+        "commit": "abc1234",
+    }
+    rows = tables.record_rows({"x": {**combo, "test": {"test_1": rec}, "sim2sim": {}}})
+    assert rows == [{**combo, "map": "test_1", **rec}]
+    cells = {"sac_delayed-ours": {"test_1": None}, "sac-ours": {"test_1": None}}
+    numbers = [t["number"] for t in tables.tables(cells, ["sac"], ["ours"])]
+    assert numbers[:2] == [4, "4b"]

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from jaxnav.experiments.protocol import ALGOS, REWARDS, SCALES
+from jaxnav.experiments.protocol import ALGOS, REWARDS, SCALES, VARIANTS
 from jaxnav.experiments.runner import sweep
 from jaxnav.experiments.tables import report
 
@@ -35,10 +35,20 @@ def _parser() -> argparse.ArgumentParser:
         epilog="scales:\n"
         + "\n".join(f"  {k:6s} {v.note}" for k, v in SCALES.items())
         + "\n\nfiles: DIR/<algo>-<reward>-seed<k>/ (train.py run folder + eval_test.json, "
-        "eval_sim2sim.json), DIR/tables.md, DIR/results.json, DIR/reward_curves.png",
+        "eval_sim2sim.json; sac_delayed-<reward>-seed<k>/ for the variant), DIR/tables.md, "
+        "DIR/records.csv (one row per combination, seed and map), DIR/results.json, "
+        "DIR/reward_curves.png",
     )
     paper.add_argument("--scale", choices=sorted(SCALES), default="quick", help="budget (quick)")
-    paper.add_argument("--seeds", type=int, default=1, help="seeds 0..K-1 per combination (1)")
+    paper.add_argument("--seeds", type=int, default=3, help="seeds 0..K-1 per combination (3)")
+    paper.add_argument(
+        "--variants",
+        nargs="+",
+        choices=VARIANTS,
+        default=list(VARIANTS),
+        help="paper: TD3 with the delayed terminal reward over the last 10 steps, SAC without "
+        "(as the paper); sac_delayed: SAC with it too, an extra labelled variant (both)",
+    )
     paper.add_argument("--out", default=None, help="results folder (runs/paper-<scale>)")
     paper.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
     paper.add_argument("--rewards", nargs="+", default=list(REWARDS), help=" ".join(REWARDS))
@@ -69,8 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out or f"runs/paper-{args.scale}")
     seeds = list(range(args.seeds))
     if args.report_only:
-        report(out, args.scale, args.algos, args.rewards, seeds)
+        report(out, args.scale, args.algos, args.rewards, seeds, variants=args.variants)
         print(f"experiments: wrote {out / 'tables.md'}")
         return 0
-    _, status = sweep(args.scale, out, args.algos, args.rewards, seeds, quiet=args.quiet)
+    _, status = sweep(
+        args.scale, out, args.algos, args.rewards, seeds, quiet=args.quiet, variants=args.variants
+    )
     return status

@@ -20,6 +20,11 @@ REWARDS = ("cimurs", "hu", "grando", "ours")
 """In the paper's column order (Tables 3 and 4: Cimurs, Hu, Grando, ours)."""
 TABLE5_COLUMNS = (("td3", "hu"), ("sac", "hu"), ("sac", "ours"))
 """The paper's Table 5 columns: TD3-Hu, SAC-Hu, SAC-ours."""
+VARIANTS = ("paper", "sac_delayed")
+"""`paper`: the paper's training (TD3 with the delayed terminal reward, SAC without);
+`sac_delayed`: an extra variant, SAC with the delayed terminal reward as TD3 has it."""
+DELAYED_HORIZON = 10
+"""Transitions the delayed terminal reward is spread over (§7 of docs/paper.md: the last 10)."""
 CI_LEVEL = "0.95"
 """Interval shown in the tables and used for the significance marks."""
 
@@ -77,20 +82,21 @@ SCALES: dict[str, Scale] = {
     ),
     "quick": Scale(
         preset="default",
-        train=dict(num_envs=32, updates_per_iter=2, total_steps=512_000, delayed_horizon=10),
+        train=dict(num_envs=32, updates_per_iter=2, total_steps=512_000),
         agent={},
         run=dict(log_every=500, checkpoint_every=5000),
-        map_schedule="per-robot",
+        map_schedule="global",
         train_eval_trials=15,
-        test_trials=150,
-        sim2sim_trials=100,
+        test_trials=500,
+        sim2sim_trials=200,
         eval_max_steps=1500,
         curve_window=500,
-        note="the 8-combination sweep on a quiet 2-core CPU in about 75 min (under 2 h even "
-        "if the estimate is 50 % low): default preset (2x256) with 32 robots and 2 updates "
-        "per iteration for 512 k transitions (~7 min at ~1 200 transitions/s on the three "
-        "training maps), then 150 trials per test map and 100 per sim-to-sim map (~1.6 min, "
-        "most trials timing out) and compiles (~0.5 min): ~9.5 min per combination",
+        note="the paper's protocol at laptop scale: default preset (2x256) with 32 robots and "
+        "2 updates per iteration for 512 k transitions (~7 min on a quiet 2-core AMD CPU), "
+        "global map switches every 500 episodes, then the paper's 500 trials per test map and "
+        "200 per sim-to-sim map (~4 min, estimated from the eval benchmark): ~12 min per "
+        "combination and seed, so 12 combinations x 3 seeds take an afternoon and resume "
+        "across sittings",
     ),
     "full": Scale(
         preset="paper",
@@ -119,11 +125,22 @@ class Combo:
     reward: str
     seed: int
     run_dir: Path
+    variant: str = "paper"  # one of VARIANTS
+
+    @property
+    def key(self) -> str:
+        """The table column it pools into: `<algo>-<reward>`, or `sac_delayed-<reward>`."""
+        return f"{self.algo if self.variant == 'paper' else self.variant}-{self.reward}"
 
     @property
     def name(self) -> str:
-        """`<algo>-<reward>-seed<k>`, the run folder's name."""
-        return f"{self.algo}-{self.reward}-seed{self.seed}"
+        """`<key>-seed<k>`, the run folder's name."""
+        return f"{self.key}-seed{self.seed}"
+
+    @property
+    def delayed_reward(self) -> bool:
+        """Whether it trains with the delayed terminal reward (the paper: TD3 only)."""
+        return self.algo == "td3" or self.variant == "sac_delayed"
 
     @property
     def test_json(self) -> Path:
@@ -134,14 +151,27 @@ class Combo:
         return self.run_dir / "eval_sim2sim.json"
 
 
-def combos(out: Path, algos, rewards, seeds) -> list[Combo]:
-    """The sweep's combinations in run order: seed, then algo, then reward."""
-    return [Combo(a, r, s, out / f"{a}-{r}-seed{s}") for s in seeds for a in algos for r in rewards]
+def combos(out: Path, algos, rewards, seeds, variants=VARIANTS) -> list[Combo]:
+    """The sweep's combinations in run order: seed, then variant, algo and reward (the
+    `sac_delayed` variant only where SAC is among the algos)."""
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown:
+        raise ValueError(f"unknown variants {unknown}; expected some of {list(VARIANTS)}")
+    kinds = [(v, a) for v in VARIANTS if v in variants for a in algos]
+    kinds = [(v, a) for v, a in kinds if v == "paper" or a == "sac"]
+    out_list = []
+    for s in seeds:
+        for v, a in kinds:
+            for r in rewards:
+                c = Combo(a, r, s, out, v)
+                out_list.append(Combo(a, r, s, out / c.name, v))
+    return out_list
 
 
 def train_configs(combo: Combo, scale: Scale) -> tuple[TrainConfig, RunConfig]:
     """The configs a combination trains with: the scale's preset, the combination's algorithm,
-    reward and seed, the three training maps, and the scale's budget and logging."""
+    reward and seed, the delayed terminal reward over DELAYED_HORIZON steps where the variant
+    has it, the three training maps, and the scale's budget and logging."""
     preset = PRESETS[scale.preset]
     env = preset.train.env.replace(reward=combo.reward, map_schedule=scale.map_schedule)
     agent = preset.train.agent.replace(algo=combo.algo, **scale.agent)
@@ -150,6 +180,8 @@ def train_configs(combo: Combo, scale: Scale) -> tuple[TrainConfig, RunConfig]:
         agent=agent,
         seed=combo.seed,
         maps=TRAIN_MAPS,
+        delayed_reward=combo.delayed_reward,
+        delayed_horizon=DELAYED_HORIZON,
         **scale.train,
     )
     run = preset.run.replace(

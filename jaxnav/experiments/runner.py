@@ -19,6 +19,7 @@ from jaxnav.experiments.protocol import (
     SCALES,
     SIM2SIM_MAPS,
     TEST_MAPS,
+    VARIANTS,
     Combo,
     Scale,
     combos,
@@ -211,12 +212,13 @@ def sweep(
     out: Path,
     algos: Sequence[str] = ALGOS,
     rewards: Sequence[str] = REWARDS,
-    seeds: Sequence[int] = (0,),
+    seeds: Sequence[int] = (0, 1, 2),
     quiet: bool = False,
+    variants: Sequence[str] = VARIANTS,
 ) -> tuple[dict, int]:
     """Run (or continue) the sweep and write the report; returns (results doc, exit status)."""
     scale = SCALES[scale_name]
-    todo = combos(out, algos, rewards, seeds)
+    todo = combos(out, algos, rewards, seeds, variants)
     logs: dict[str, ComboLog] = {}
     status = 0
     start = time.time()
@@ -235,8 +237,8 @@ def sweep(
             f"experiments: {c.name}: train {log.train} ({log.train_s:.0f} s), test "
             f"{log.test_eval}, sim2sim {log.sim2sim_eval} ({log.eval_s:.0f} s)"
         )
-    doc = report(out, scale_name, algos, rewards, seeds, logs)
+    doc = report(out, scale_name, algos, rewards, seeds, logs, variants)
     print(f"experiments: {len(todo)} combinations in {time.time() - start:.0f} s; wrote")
-    for name in ("tables.md", "results.json", "reward_curves.png"):
+    for name in ("tables.md", "records.csv", "results.json", "reward_curves.png"):
         print(f"  {out / name}")
     return doc, status

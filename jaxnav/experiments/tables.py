@@ -4,7 +4,9 @@ significance marks, the reward-curve figure, and the report files."""
 from __future__ import annotations
 
 import contextlib
+import csv
 import datetime as _dt
+import io
 import json
 import math
 import os
@@ -24,10 +26,11 @@ from jaxnav.experiments.protocol import (
     TABLE5_COLUMNS,
     TEST_MAPS,
     TRAIN_MAPS,
+    VARIANTS,
     Combo,
     combos,
 )
-from jaxnav.fileio import write_json_atomic
+from jaxnav.fileio import write_json_atomic, write_text_atomic
 
 # --------------------------------------------------------------------------- results
 
@@ -86,7 +89,7 @@ def compare(cells: dict[str, dict | None], ours: str) -> dict | None:
 def collect(out: Path, todo: Sequence[Combo]) -> dict:
     """Per-combination records and the pooled per-(algo, reward) cells of Tables 3-5."""
     per_combo: dict[str, dict] = {}
-    by_key: dict[tuple[str, str], dict[str, list]] = {}
+    by_key: dict[str, dict[str, list]] = {}
     for c in todo:
         test, sim = _load_maps(c.test_json), _load_maps(c.sim2sim_json)
         summary = {}
@@ -95,6 +98,8 @@ def collect(out: Path, todo: Sequence[Combo]) -> dict:
         per_combo[c.name] = {
             "algo": c.algo,
             "reward": c.reward,
+            "variant": c.variant,
+            "commit": _commit_of(c.run_dir),
             "seed": c.seed,
             "run": os.path.relpath(c.run_dir, out),
             "episodes": summary.get("episodes"),
@@ -103,21 +108,71 @@ def collect(out: Path, todo: Sequence[Combo]) -> dict:
             "test": test,
             "sim2sim": sim,
         }
-        slot = by_key.setdefault((c.algo, c.reward), {})
+        slot = by_key.setdefault(c.key, {})
         for stem, rec in {**test, **sim}.items():
             slot.setdefault(stem, []).append(rec)
     cells = {
-        f"{a}-{r}": {stem: pooled(recs) for stem, recs in maps.items()}
-        for (a, r), maps in by_key.items()
+        key: {stem: pooled(recs) for stem, recs in maps.items()} for key, maps in by_key.items()
     }
     return {"combinations": per_combo, "cells": cells}
 
 
+RECORD_COLUMNS = (
+    "algo", "reward", "variant", "seed", "map", "trials", "successes", "collisions", "timeouts",
+    "commit",
+)  # fmt: skip
+"""The columns of records.csv: one row per combination x seed x evaluated map."""
+
+
+def _commit_of(run_dir: Path) -> str | None:
+    """The short commit hash a run trained at (its config.json), or None."""
+    with contextlib.suppress(OSError, ValueError):
+        commit = json.loads((run_dir / "config.json").read_text()).get("commit")
+        return commit[:7] if commit else None
+    return None
+
+
+def record_rows(combinations: dict) -> list[dict]:
+    """records.csv's rows (RECORD_COLUMNS) from `collect`'s per-combination entries."""
+    rows = []
+    for c in combinations.values():
+        for stem, rec in {**c["test"], **c["sim2sim"]}.items():
+            rows.append(
+                {
+                    "algo": c["algo"],
+                    "reward": c["reward"],
+                    "variant": c["variant"],
+                    "seed": c["seed"],
+                    "map": stem,
+                    "trials": rec["trials"],
+                    "successes": rec["successes"],
+                    "collisions": rec["collisions"],
+                    "timeouts": rec["timeouts"],
+                    "commit": c["commit"] or "",
+                }
+            )
+    return rows
+
+
+def write_records(path: Path, combinations: dict) -> Path:
+    """records.csv: one tidy row per combination x seed x map (`record_rows`)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=RECORD_COLUMNS)
+    writer.writeheader()
+    writer.writerows(record_rows(combinations))
+    write_text_atomic(path, buf.getvalue())
+    return path
+
+
 def tables(cells: dict, algos: Sequence[str], rewards: Sequence[str]) -> list[dict]:
-    """Tables 3 (TD3), 4 (SAC) and 5 (sim-to-sim) as rows of cells with significance marks."""
+    """Tables 3 (TD3), 4 (SAC), 4b (SAC with the delayed reward, when run) and 5 (sim-to-sim)
+    as rows of cells with significance marks."""
     out = []
-    for number, algo in ((3, "td3"), (4, "sac")):
-        if algo not in algos:
+    kinds = [(3, "td3", "td3"), (4, "sac", "sac")]
+    if any(k.startswith("sac_delayed-") for k in cells):
+        kinds.append(("4b", "sac_delayed", "sac"))
+    for number, algo, paper_algo in kinds:
+        if paper_algo not in algos:
             continue
         cols = [f"{algo}-{r}" for r in REWARDS if r in rewards]
         rows = []
@@ -128,14 +183,15 @@ def tables(cells: dict, algos: Sequence[str], rewards: Sequence[str]) -> list[di
                     "map": stem,
                     "label": f"Map {i} ({stem})",
                     "cells": row,
-                    "paper": {f"{algo}-{r}": PAPER[algo][stem][r] for r in REWARDS},
+                    "paper": {f"{paper_algo}-{r}": PAPER[paper_algo][stem][r] for r in REWARDS},
                     "significance": compare(row, f"{algo}-ours"),
                 }
             )
         out.append(
             {
                 "number": number,
-                "title": f"{algo.upper()}: success on the untrained test maps",
+                "title": f"{_algo_label(algo)}: success on the untrained test maps"
+                + (" (extra variant, not in the paper)" if algo != paper_algo else ""),
                 "columns": cols,
                 "rows": rows,
             }
@@ -164,9 +220,13 @@ def tables(cells: dict, algos: Sequence[str], rewards: Sequence[str]) -> list[di
     return out
 
 
+def _algo_label(algo: str) -> str:
+    return "SAC+delayed" if algo == "sac_delayed" else algo.upper()
+
+
 def _label(col: str) -> str:
     algo, reward = col.split("-", 1)
-    return f"{algo.upper()}-{'Ours' if reward == 'ours' else reward.capitalize()}"
+    return f"{_algo_label(algo)}-{'Ours' if reward == 'ours' else reward.capitalize()}"
 
 
 def _cell(c: dict | None, bold: bool) -> str:
@@ -337,14 +397,16 @@ def report(
     rewards: Sequence[str],
     seeds: Sequence[int],
     logs: dict | None = None,
+    variants: Sequence[str] = VARIANTS,
 ) -> dict:
-    """Write results.json, tables.md and reward_curves.png from what is on disk; returns the doc.
+    """Write results.json, records.csv, tables.md and reward_curves.png from what is on disk;
+    returns the doc.
 
     `logs`: what the sweep did per combination (`runner.ComboLog`s), kept in results.json."""
     from jaxnav.run.folder import provenance
 
     scale = SCALES[scale_name]
-    todo = combos(out, algos, rewards, seeds)
+    todo = combos(out, algos, rewards, seeds, variants)
     got = collect(out, todo)
     prov = provenance(int(seeds[0]) if seeds else 0)
     doc = {
@@ -353,6 +415,7 @@ def report(
         "algos": list(algos),
         "rewards": list(rewards),
         "seeds": list(seeds),
+        "variants": [v for v in VARIANTS if v in variants],
         "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "provenance": prov,
         "test_maps": list(TEST_MAPS),
@@ -370,6 +433,7 @@ def report(
     }
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", doc)
+    write_records(out / "records.csv", got["combinations"])
     (out / "tables.md").write_text(markdown(doc))
     plot_reward_curves(out, todo, rewards, scale.curve_window, out / "reward_curves.png")
     return doc
