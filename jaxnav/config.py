@@ -509,13 +509,25 @@ class RunConfig:
     eval_trials: int = 200
     """Evaluation trials per training map at the end (deterministic policy, 1500-step timeout);
     0 skips it (summary.json's "eval" is then {}; evaluate later with eval.py --run)."""
+    num_seeds: int = 1
+    """Seeds trained side by side in one compiled program (a vmapped seed axis): --seed,
+    --seed + 1, ...; each gets RUN/seed<S>/, a complete run folder (eval.py --run RUN/seed<S>),
+    and RUN/summary.json lists every seed's. One device and one process only. Seed S matches
+    `--seed S` alone bit for bit until the first gradient update, then to float rounding; an
+    episode budget runs until every seed has reached it."""
 
     def __post_init__(self) -> None:
         """Validate every field (ConfigError names the flag)."""
         if not isinstance(self.eval_maps, tuple):
             object.__setattr__(self, "eval_maps", tuple(self.eval_maps))
         errors = []
-        for name in ("log_every", "checkpoint_every", "keep_checkpoints", "periodic_eval_trials"):
+        for name in (
+            "log_every",
+            "checkpoint_every",
+            "keep_checkpoints",
+            "periodic_eval_trials",
+            "num_seeds",
+        ):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 errors.append(f"--{name.replace('_', '-')} must be an int >= 1, got {value!r}")

@@ -17,7 +17,7 @@ def test_bench_help_lists_every_benchmark_with_one_line(capsys):
 
     assert main(["--help"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    names = {"env", "learner", "eval", "gpu", "parts", "scaling", "soak"}
+    names = {"env", "learner", "eval", "gpu", "parts", "scaling", "seeds", "soak"}
     assert set(BENCHMARKS) == names
     listed = [line.split()[0] for line in lines if line.startswith("  ")]
     assert sorted(listed) == sorted(names)
@@ -68,6 +68,21 @@ def test_bench_parts_times_every_part_of_the_step(capfd):
     for p in entry["parts"].values():
         assert p["robot_calls_per_s"] > 0 and p["us_per_robot"] > 0
         assert p["share_of_step"] is None  # the step was not timed
+
+
+def test_bench_seeds_times_the_batch_against_one_seed_after_another(capfd):
+    from jaxnav.bench import seeds
+
+    argv = ["--preset", "smoke", "--num-seeds", "2", "--num-envs", "4", "--iterations", "2"]
+    assert seeds.main([*argv, "--repeats", "1", "--warmup-steps", "64"]) == 0
+    doc = json.loads(capfd.readouterr().out)
+    assert doc["bench"] == "seeds" and doc["num_seeds"] == 2 and doc["num_envs_per_seed"] == 4
+    assert set(doc["results"]) == {"batched", "sequential"}
+    for side in doc["results"].values():
+        assert side["best_s"] > 0 and side["transitions_per_s"] > 0
+    assert doc["speedup"] == pytest.approx(
+        doc["results"]["sequential"]["best_s"] / doc["results"]["batched"]["best_s"]
+    )
 
 
 def test_sac_update_flop_count_matches_hand_count():

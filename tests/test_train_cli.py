@@ -225,3 +225,31 @@ def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(
     assert "non-finite" in capsys.readouterr().err
     assert not (run / "summary.json").exists() and not (run / "actor.npz").exists()
     assert Checkpointer(run / "checkpoints").all_steps() == [50]
+
+
+def test_num_seeds_trains_a_folder_per_seed_and_resumes_the_batch_exactly(tmp_path: Path) -> None:
+    """`--num-seeds 2`: one program, RUN/seed<S>/ complete run folders (config with that seed,
+    metrics with a seed column, checkpoints, actor), RUN/summary.json with both; stopping at
+    half the budget and resuming the batch gives the uninterrupted run's parameters."""
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    seeds = [*SMOKE, *NO_FINAL_EVAL, "--seed", "3", "--num-seeds", "2"]
+    train(*seeds, "--total-steps", "800", "--out", str(whole))
+    summary = json.loads((whole / "summary.json").read_text())
+    assert set(summary["seeds"]) == {"3", "4"}
+    assert summary["seeds"]["3"]["param_checksum"] != summary["seeds"]["4"]["param_checksum"]
+    for seed in (3, 4):
+        folder = whole / f"seed{seed}"
+        config = json.loads((folder / "config.json").read_text())
+        assert config["train"]["seed"] == seed and config["run"]["num_seeds"] == 1
+        assert (folder / "actor.npz").is_file() and any((folder / "checkpoints").iterdir())
+        header, *body = rows(folder / "metrics.csv")
+        assert len(body) == 2 and {r[header.index("seed")] for r in body} == {str(seed)}
+    batch = json.loads((whole / "config.json").read_text())
+    assert batch["run"]["num_seeds"] == 2 and batch["train"]["seed"] == 3
+
+    train(*seeds, "--total-steps", "400", "--out", str(part))
+    train("--resume", str(part), "--total-steps", "800")
+    resumed = json.loads((part / "summary.json").read_text())
+    for seed in ("3", "4"):
+        assert resumed["seeds"][seed]["param_checksum"] == summary["seeds"][seed]["param_checksum"]
+    assert rows(part / "seed4" / "metrics.csv") == rows(whole / "seed4" / "metrics.csv")

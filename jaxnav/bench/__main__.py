@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
-from jaxnav.bench import env, gpu, learner, parts, scaling, soak
+from jaxnav.bench import env, gpu, learner, parts, scaling, seeds, soak
 from jaxnav.bench import eval as eval_bench
 
 BENCHMARKS: dict[str, Callable[[list[str]], int]] = {
@@ -15,6 +15,7 @@ BENCHMARKS: dict[str, Callable[[list[str]], int]] = {
     "gpu": gpu.main,
     "parts": parts.main,
     "scaling": scaling.main,
+    "seeds": seeds.main,
     "soak": soak.main,
 }
 """Benchmark name -> its `main(argv) -> exit status`."""

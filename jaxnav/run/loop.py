@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import shlex
 import sys
@@ -43,6 +44,7 @@ from jaxnav.run.logs import (
     summarise_chunk,
 )
 from jaxnav.run.resources import check_resources, disk_full_message, state_size
+from jaxnav.run.seeds import SeedCheckpointers, lockstep, part, seed_dirs, seed_keys, seed_list
 from jaxnav.run.signals import StopSignal
 
 DISK_FULL = 4
@@ -140,6 +142,8 @@ def start(
     (`resume`, else `run.out`, else `runs/<algo>-<reward>-seed<seed>`), take over SIGINT and
     SIGTERM, and call `train`. Returns the exit status (EXIT_CODES); problems found before
     anything compiles are printed as one line naming the setting or file."""
+    import jax
+
     from jaxnav import distributed
 
     launch = launch if launch is not None else LaunchConfig()
@@ -158,6 +162,12 @@ def start(
         # Before anything touches a device; a multi-host run waits here for all its processes.
         distributed.initialize(launch.coordinator, launch.num_processes, launch.process_id)
         distributed.check_run(cfg.num_envs, cfg.agent.batch_size)
+        if run.num_seeds > 1 and (distributed.is_multi_process() or len(jax.devices()) > 1):
+            raise ValueError(
+                f"--num-seeds {run.num_seeds} trains its seeds on one device in one process; "
+                f"this run has {len(jax.devices())} devices in {jax.process_count()} "
+                "process(es): train one seed per run there"
+            )
     except ValueError as err:
         print(f"train.py: error: {err}", file=sys.stderr)
         return 2
@@ -276,23 +286,36 @@ def train(
     maps = maps if maps is not None else load_run_maps(cfg.maps, "--maps")
     if eval_maps is None:
         eval_maps = load_run_maps(run.eval_maps, "--eval-maps") if run.eval_maps else []
-    trainer = make_train(cfg, maps)
+    seeds = seed_list(cfg.seed, run.num_seeds)
+    folders = seed_dirs(run_dir, seeds)
+    k = len(seeds)
+    trainer = make_train(cfg, maps, num_seeds=k)
     print(f"train.py: {distributed.describe(trainer.mesh, cfg.num_envs)}")
+    if k > 1:
+        print(f"train.py: seeds {seeds} in one program, one folder each: {run_dir}/seed<S>")
     problem = check_resources(trainer, cfg, run, run_dir)
     if problem:
         print(f"train.py: error: {problem}", file=sys.stderr)
         return 2
-    tb = bar = ckpt = None
+    bar = ckpt = None
+    tbs: list = []
     writing = str(config_path)  # what a full disk interrupts, for its message
     try:
         write_json_atomic(config_path, config_doc)
-        runner = trainer.init(jax.random.PRNGKey(cfg.seed))
-        ckpt_dir = run_dir / "checkpoints"
-        ckpt = (
-            Checkpointer(ckpt_dir, keep=run.keep_checkpoints)
-            if jax.process_count() == 1
-            else distributed.RunCheckpointer(ckpt_dir, run.keep_checkpoints)
-        )
+        if k > 1:  # each seed folder is a single-seed run folder of its own
+            for seed, folder in zip(seeds, folders, strict=True):
+                folder.mkdir(exist_ok=True)
+                one = run.replace(num_seeds=1, out=str(folder))
+                doc = config_document(cfg.replace(seed=seed), one, preset, fidelity)
+                write_json_atomic(folder / "config.json", doc)
+        runner = trainer.init(seed_keys(seeds))
+        ckpt_dir = run_dir / "checkpoints" if k == 1 else run_dir / "seed<S>" / "checkpoints"
+        if k > 1:
+            ckpt = SeedCheckpointers(folders, run.keep_checkpoints)
+        elif jax.process_count() == 1:
+            ckpt = Checkpointer(ckpt_dir, keep=run.keep_checkpoints)
+        else:
+            ckpt = distributed.RunCheckpointer(ckpt_dir, run.keep_checkpoints)
         columns = [
             "iteration",
             "env_steps",
@@ -307,6 +330,7 @@ def train(
             *trainer.loss_names,
             *map_columns(trainer.env.bank.names),
             "next_map",
+            "seed",
         ]
         keep_rows = last_saved = None
         if resume and ckpt.latest_step() is not None:
@@ -319,28 +343,32 @@ def train(
             for skipped in getattr(ckpt, "skipped", []):
                 print(f"train.py: warning: skipped unusable checkpoint {skipped}", file=sys.stderr)
             keep_rows = int(meta["metrics_rows"])
-            last_saved = int(runner.iteration)
+            last_saved = lockstep(runner.iteration)
             if guard is not None:
                 guard.iteration = guard.saved = last_saved
             if meta.get("light"):
                 print("train.py: resuming from a light checkpoint (no replay buffer): not exact")
             print(
-                f"train.py: resumed {run_dir} at iteration {int(runner.iteration)} (checkpoint "
-                f"{ckpt_dir / str(int(runner.iteration))})"
+                f"train.py: resumed {run_dir} at iteration {lockstep(runner.iteration)} "
+                f"(checkpoint {ckpt_dir / str(lockstep(runner.iteration))})"
             )
         elif resume:
             print(f"train.py: {run_dir} has no checkpoint: starting from the beginning")
         writing = f"{run_dir / 'metrics.csv'} and timing.csv"
-        log = MetricsLog(run_dir, columns, keep_rows=keep_rows if keep_rows is not None else 0)
-        periodic = None
+        kept_rows = keep_rows if keep_rows is not None else 0
+        logs = [MetricsLog(folder, columns, keep_rows=kept_rows) for folder in folders]
+        log = logs[0]
+        periodics = []
         if run.eval_maps and run.eval_every:
-            resumed_at = int(runner.iteration) if keep_rows is not None else None
-            writing = str(run_dir / "eval.csv")
-            periodic = PeriodicEval(trainer, run, eval_maps, run_dir, resumed_at)
+            resumed_at = lockstep(runner.iteration) if keep_rows is not None else None
+            writing = ", ".join(str(folder / "eval.csv") for folder in folders)
+            periodics = [
+                PeriodicEval(trainer, run, eval_maps, folder, resumed_at) for folder in folders
+            ]
         eval_every = math.ceil(run.eval_every / run.log_every) * run.log_every
-        tb = TensorBoardLog.open(
-            run_dir, int(runner.env_steps) if keep_rows is not None else None, say=_say
-        )
+        resumed_steps = lockstep(runner.env_steps) if keep_rows is not None else None
+        tbs = [TensorBoardLog.open(folder, resumed_steps, say=_say) for folder in folders]
+        tbs = [tb for tb in tbs if tb is not None]
         programs = ChunkPrograms(trainer, guard=guard)
 
         chunk = run.log_every
@@ -349,7 +377,7 @@ def train(
         start = time.time()
         bar = tqdm(
             total=target_iters or cfg.total_episodes,
-            initial=int(runner.iteration) if target_iters else int(runner.episodes),
+            initial=lockstep(runner.iteration) if target_iters else fewest_episodes(runner),
             unit="it" if target_iters else "ep",
             dynamic_ncols=True,
         )
@@ -359,59 +387,84 @@ def train(
                 guard.arm(f"the chunk after iteration {guard.iteration}")
             if distributed.stop_everywhere(stop):  # all processes stop at the same chunk
                 break
-            done_iters = int(runner.iteration)
+            done_iters = lockstep(runner.iteration)
             if target_iters and done_iters >= target_iters:
                 break
-            if cfg.total_episodes and int(runner.episodes) >= cfg.total_episodes:
+            if cfg.total_episodes and fewest_episodes(runner) >= cfg.total_episodes:
                 break
             n = min(chunk, target_iters - done_iters) if target_iters else chunk
             chunk_start = time.time()
             runner, metrics = programs(runner, n)
-            row = summarise_chunk(metrics, trainer.loss_names, runner, trainer.env.bank.names)
+            names = trainer.env.bank.names
+            rows = [
+                {
+                    **summarise_chunk(
+                        part(metrics, i, k), trainer.loss_names, part(runner, i, k), names
+                    ),
+                    "seed": seed,
+                }
+                for i, seed in enumerate(seeds)
+            ]
+            row = rows[0]
             if guard is not None:
-                guard.iteration = int(runner.iteration)
-            if not learner_is_finite(row, trainer.loss_names, runner):
+                guard.iteration = lockstep(runner.iteration)
+            bad = [
+                seed
+                for i, (seed, r) in enumerate(zip(seeds, rows, strict=True))
+                if not learner_is_finite(r, trainer.loss_names, part(runner, i, k))
+            ]
+            if bad:
                 bar.close()
                 print(
                     f"train.py: error: non-finite loss or parameters by iteration "
-                    f"{int(runner.iteration)}; stopping. The last good checkpoint is kept in "
-                    f"{run_dir / 'checkpoints'}",
+                    f"{lockstep(runner.iteration)}"
+                    f"{f' (seeds {bad})' if k > 1 else ''}; stopping. The last good checkpoint "
+                    f"is kept in {ckpt_dir}",
                     file=sys.stderr,
                 )
                 return 3
             writing = f"{log.path} and timing.csv"
-            log.append(row, time.time() - start)
-            if tb is not None:
-                tb.metrics(row, columns)
-            if periodic is not None and int(runner.iteration) % eval_every == 0:
-                writing = str(periodic.path)
-                rates = periodic(runner)
-                if tb is not None:
-                    tb.evaluation(row["env_steps"], rates)
-            bar.update(n if target_iters else row["chunk_episodes"])
+            now = time.time() - start
+            for i, seed_log in enumerate(logs):
+                seed_log.append(rows[i], now)
+            for tb, r in zip(tbs, rows, strict=False):
+                tb.metrics(r, columns)
+            if periodics and lockstep(runner.iteration) % eval_every == 0:
+                for i, periodic in enumerate(periodics):
+                    writing = str(periodic.path)
+                    rates = periodic(part(runner, i, k))
+                    if tbs:
+                        tbs[i].evaluation(row["env_steps"], rates)
+            bar.update(n if target_iters else fewest_episodes(runner) - bar.n)
             bar.set_postfix(
                 ep=row["episodes"],
                 succ=f"{row['success_rate']:.2f}",
                 steps_s=f"{n * cfg.num_envs / max(time.time() - chunk_start, 1e-9):.0f}",
             )
-            if int(runner.iteration) % ckpt_every == 0:
-                writing = f"checkpoint {ckpt_dir / str(int(runner.iteration))}"
+            if lockstep(runner.iteration) % ckpt_every == 0:
+                writing = f"checkpoint {ckpt_dir / str(lockstep(runner.iteration))}"
                 ckpt.save(
-                    int(runner.iteration), runner, _ckpt_meta(runner, log), run.light_checkpoints
+                    lockstep(runner.iteration),
+                    runner,
+                    _ckpt_meta(runner, log),
+                    run.light_checkpoints,
                 )
-                last_saved = int(runner.iteration)
+                last_saved = lockstep(runner.iteration)
                 if guard is not None:
                     guard.saved = last_saved
-            fault_point("pause-after-chunk", int(runner.iteration), stop=lambda: stop.requested)
+            fault_point(
+                "pause-after-chunk", lockstep(runner.iteration), stop=lambda: stop.requested
+            )
         bar.close()
-        if tb is not None:
+        for tb in tbs:
             tb.close()
-            tb = None
-        if int(runner.iteration) not in (0, last_saved):  # not saved at this iteration yet
-            writing = f"checkpoint {ckpt_dir / str(int(runner.iteration))}"
-            ckpt.save(int(runner.iteration), runner, _ckpt_meta(runner, log), run.light_checkpoints)
+        tbs = []
+        iteration = lockstep(runner.iteration)
+        if iteration not in (0, last_saved):  # not saved at this iteration yet
+            writing = f"checkpoint {ckpt_dir / str(iteration)}"
+            ckpt.save(iteration, runner, _ckpt_meta(runner, log), run.light_checkpoints)
             if guard is not None:
-                guard.saved = int(runner.iteration)
+                guard.saved = iteration
         if guard is not None:
             guard.disarm()
         saved = ckpt.latest_step()
@@ -424,20 +477,30 @@ def train(
                 else "no checkpoint was written"
             )
             print(
-                f"train.py: stopped by {stop.name} at iteration {int(runner.iteration)}; "
+                f"train.py: stopped by {stop.name} at iteration {lockstep(runner.iteration)}; "
                 f"{where}. Resume with:\n  {resume_command(run_dir, launch)}",
                 file=sys.stderr,
             )
             return stop.exit_code
         stop.release()  # from here on (evaluation), a signal stops the process as usual
         writing = f"the run's outputs (actor.npz, learning_curve.png, summary.json) in {run_dir}"
-        return finish(cfg, run, run_dir, trainer, runner, maps, compile_s=programs.seconds)
+        if k == 1:
+            return finish(cfg, run, run_dir, trainer, runner, maps, compile_s=programs.seconds)
+        summaries = {}
+        for i, (seed, folder) in enumerate(zip(seeds, folders, strict=True)):
+            print(f"train.py: seed {seed} ({folder})")
+            mine = part(runner, i, k)
+            finish(cfg.replace(seed=seed), run, folder, trainer, mine, maps, programs.seconds)
+            summaries[str(seed)] = json.loads((folder / "summary.json").read_text())
+        write_json_atomic(run_dir / "summary.json", {"seeds": summaries})
+        print(f"run folder: {run_dir} (seeds {seeds})")
+        return 0
     except (OSError, CheckpointError) as err:
         reason = disk_full_reason(err)
         if reason is None:
             raise
         kept = None
-        for closing in (bar, tb, ckpt):
+        for closing in (bar, *tbs, ckpt):
             try:
                 if closing is ckpt and ckpt is not None and ckpt.latest_step() is not None:
                     kept = ckpt_dir / str(ckpt.latest_step())
@@ -460,11 +523,19 @@ def train(
 
 def _ckpt_meta(runner, log: MetricsLog) -> dict:
     return {
-        "iteration": int(runner.iteration),
-        "env_steps": int(runner.env_steps),
-        "episodes": int(runner.episodes),
+        "iteration": lockstep(runner.iteration),
+        "env_steps": lockstep(runner.env_steps),
+        "episodes": lockstep(runner.episodes),  # a seed batch's checkpointers write each seed's
         "metrics_rows": log.rows,
     }
+
+
+def fewest_episodes(runner) -> int:
+    """Episodes finished by the seed with the fewest (the run's only seed's, for one): an
+    episode budget runs until every seed has reached it."""
+    import numpy as np
+
+    return int(np.min(np.asarray(runner.episodes)))
 
 
 def map_schedule_summary(cfg: TrainConfig, episodes: int) -> dict:
