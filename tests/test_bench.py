@@ -70,6 +70,8 @@ def test_bench_parts_times_every_part_of_the_step(capfd):
         assert p["share_of_step"] is None  # the step was not timed
 
 
+@pytest.mark.slow  # two training programs to compile; make_train(num_seeds) is tested in
+# test_training.py and train.py --num-seeds in test_train_cli.py
 def test_bench_seeds_times_the_batch_against_one_seed_after_another(capfd):
     from jaxnav.bench import seeds
 

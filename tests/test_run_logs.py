@@ -73,10 +73,10 @@ def test_the_event_file_holds_the_numbers_of_metrics_csv(logged_run) -> None:
     for row in body:
         step = int(row[header.index("env_steps")])
         for column, cell in zip(header, row, strict=True):
-            if math.isfinite(float(cell)):
+            if column != "next_map" and math.isfinite(float(cell)):  # next_map: a map's name
                 want[column].append((step, float(np.float32(float(cell)))))
     assert {t: v for t, v in got.items() if not t.startswith("eval/")} == dict(want)
-    assert set(want) == set(header)  # every column, the step axis env_steps included
+    assert set(want) == set(header) - {"next_map"}  # every number, env_steps included
     assert [s for s, _ in got["iteration"]] == [80, 160, 240]
 
     head, *evals = rows(run / "eval.csv")

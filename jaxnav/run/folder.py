@@ -130,6 +130,7 @@ _RUN_OPTIONS_BEFORE_RUN_SECTION = {
         "eval_every": 0,
         "periodic_eval_trials": 60,
         "eval_trials": eval_trials,
+        "num_seeds": 1,
     }
     for name, (log_every, checkpoint_every, eval_trials) in {
         "default": (500, 5000, 200),
