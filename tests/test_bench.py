@@ -24,6 +24,7 @@ def test_bench_help_lists_every_benchmark_with_one_line(capsys):
     assert main(["no-such-bench"]) == 2
 
 
+@pytest.mark.slow  # a benchmark's smoke test (3 min on a slow 2-core host)
 def test_bench_env_quick_prints_json_with_positive_jaxnav_numbers():
     proc = subprocess.run(
         [sys.executable, "-m", "jaxnav.bench", "env", "--quick", "--skip-peers"],

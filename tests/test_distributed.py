@@ -217,6 +217,9 @@ def two_processes(flags_of, tmp_path: Path, name: str) -> list[str]:
     return texts
 
 
+# two processes train and resume (6 min on a slow 2-core host); the one-process two-device tests
+# stay in the default run
+@pytest.mark.slow
 def test_two_processes_resume_and_match_the_one_process_two_device_run(
     two_device_run: Path, tmp_path: Path
 ) -> None:
@@ -277,6 +280,7 @@ def test_num_envs_not_divisible_by_the_devices_fails_before_compiling(tmp_path: 
     assert not (tmp_path / "r" / "config.json").exists()
 
 
+@pytest.mark.slow  # a benchmark's smoke test (4 min on a slow 2-core host)
 def test_bench_scaling_runs_at_tiny_sizes() -> None:
     proc = python(["-m", "jaxnav.bench", "scaling", "--quick"], devices=None)
     doc = json.loads(proc.stdout.strip().splitlines()[-1])

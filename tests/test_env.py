@@ -67,7 +67,7 @@ def test_same_key_same_trajectory_and_different_keys_differ(env_params) -> None:
 def test_vmap_over_robots_equals_a_python_loop(env_params) -> None:
     env, params = env_params
     keys = jax.random.split(jax.random.PRNGKey(5), 8)
-    obs, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    obs, states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
     acts = jnp.stack([jnp.linspace(0, 0.5, 8), jnp.linspace(-1, 1, 8)], axis=1)
     step_keys = jax.random.split(jax.random.PRNGKey(6), 8)
     batched = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))(step_keys, states, acts, params)

@@ -232,12 +232,12 @@ def test_dropped_beams_add_no_knowledge() -> None:
     exact_env, params = make_env(maps, EnvConfig(range_noise=0.0))
     drop_env, _ = make_env(maps, EnvConfig(range_noise=0.0, beam_dropout=0.3))
     keys = jax.random.split(jax.random.PRNGKey(5), 16)
-    starts = jax.vmap(lambda k: sample_start_goal(k, params.bank, 0, 1.0))(keys)
+    starts = jax.jit(jax.vmap(lambda k: sample_start_goal(k, params.bank, 0, 1.0)))(keys)
 
     def known(env, key, pose, goal):
         return env.reset_to(key, params, 0, pose, goal)[1].known
 
-    exact = jax.vmap(lambda k, p, g: known(exact_env, k, p, g))(keys, *starts)
-    dropped = jax.vmap(lambda k, p, g: known(drop_env, k, p, g))(keys, *starts)
+    exact = jax.jit(jax.vmap(lambda k, p, g: known(exact_env, k, p, g)))(keys, *starts)
+    dropped = jax.jit(jax.vmap(lambda k, p, g: known(drop_env, k, p, g)))(keys, *starts)
     assert not jnp.any(dropped & ~exact), int(jnp.sum(dropped & ~exact))
     assert jnp.sum(dropped) < jnp.sum(exact)  # some cells went unseen this step

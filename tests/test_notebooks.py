@@ -35,7 +35,15 @@ def test_notebook_is_stripped(path):
     assert "widgets" not in nb.metadata
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+# 02 trains and evaluates a tiny sweep (3 min on a slow 2-core host), which test_experiments
+# runs in the default suite too: it runs with -m slow.
+RUNS = [
+    pytest.param(p, marks=pytest.mark.slow) if p.stem == "02_paper_tables" else p
+    for p in NOTEBOOKS
+]
+
+
+@pytest.mark.parametrize("path", RUNS, ids=lambda p: p.stem)
 def test_notebook_runs(path, tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")

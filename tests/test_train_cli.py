@@ -227,6 +227,9 @@ def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(
     assert Checkpointer(run / "checkpoints").all_steps() == [50]
 
 
+# three smoke trainings (6 min on a slow 2-core host); test_training's seed-batch test keeps the
+# library's contract in the default run
+@pytest.mark.slow
 def test_num_seeds_trains_a_folder_per_seed_and_resumes_the_batch_exactly(tmp_path: Path) -> None:
     """`--num-seeds 2`: one program, RUN/seed<S>/ complete run folders (config with that seed,
     metrics with a seed column, checkpoints, actor), RUN/summary.json with both; stopping at

@@ -5,7 +5,8 @@ grids and episode lengths look like training, not like a fresh reset), then each
 vmapped over the N robots in a jitted scan of K calls, timed round-robin with the full step:
 
 * ``lidar``: `scan_bank_with_returns` at the robots' poses (the 684-beam march);
-* ``knowledge``: `update_knowledge` of each robot's grid from its scan (the known cells and G);
+* ``knowledge``: `update_knowledge` of each robot's grid from its scan at its pose (the known
+  cells and G);
 * ``integrate``: `NavEnv.integrate` (the collision-checked sub-steps of the motion);
 * ``reward``: the reward function on the step's inputs;
 * ``reset``: drawing every robot's next episode (`_reset_state`) and the leaf-wise select that
@@ -60,8 +61,21 @@ def _rollout(env, params, n: int, steps: int, seed: int = 0):
     return jax.jit(lambda s, k: jax.lax.scan(body, s, k)[0])(state, keys)
 
 
-def part_functions(env, params, n: int):
-    """name -> `f(key, state) -> scalar` for each part, vmapped over the `n` robots."""
+def scans(env, params, state) -> jax.Array:
+    """The robots' scans at their poses [n, num_beams] metres (0 for a dropped beam)."""
+    cfg = env.cfg
+
+    def one(key, m, p):
+        r, ret = scan_bank_with_returns(params.bank, m, p, cfg, key, params.range_noise)
+        return jnp.where(ret, r, 0.0)
+
+    keys = jax.random.split(jax.random.PRNGKey(7), state.pose.shape[0])
+    return jax.jit(jax.vmap(one))(keys, state.map_id, state.pose)
+
+
+def part_functions(env, params, n: int, ranges: jax.Array):
+    """name -> `f(key, state) -> scalar` for each part, vmapped over the `n` robots; the
+    known-cell part updates from `ranges` [n, num_beams], the scans at the robots' poses."""
     cfg = env.cfg
     chunk = env.step_chunk(n)
 
@@ -80,7 +94,6 @@ def part_functions(env, params, n: int):
         return r.sum() + ret.sum()
 
     def knowledge(key, state):
-        ranges = cfg.max_range * (0.5 + 0.5 * jax.random.uniform(key, (n, cfg.num_beams)))
         known, gain = robots(
             lambda kn, m, p, r: update_knowledge(env.knowledge, kn, params.bank, m, p, r, cfg)
         )(state.known, state.map_id, state.pose, ranges)
@@ -155,7 +168,7 @@ def profile_map(
     """The timings of the parts `which` on one map (shares of the step when it is timed)."""
     env, params = jaxnav.make_env(load_maps([name]), cfg)
     state = _rollout(env, params, n, warm)
-    fns = part_functions(env, params, n)
+    fns = part_functions(env, params, n, scans(env, params, state))
     runners = {p: part_runner(fns[p], state, n, calls, repeats) for p in which}
     _, timed, _ = time_round_robin(runners, "part")
     best = {p: min(timed[p]) for p in which}
