@@ -1,11 +1,11 @@
-"""Shared test setup: XLA's quick-compile flags and a persistent JAX compilation cache, for this
-process and the `train.py`/`eval.py` subprocesses the tests start (they inherit the environment).
+"""Shared test setup: a persistent JAX compilation cache, for this process and the
+`train.py`/`eval.py` subprocesses the tests start (they inherit the environment).
 
-Most tests spend their time compiling small programs, so the suite runs with
-`jaxnav.experiments.runner.FAST_COMPILE_FLAGS` (about 1.8x less wall-clock on compile-bound
-tests, up to 4x on smoke trainings; a long training test runs about 1.3x slower; the flags
-change speed, not results). `JAXNAV_TEST_FULL_OPT=1` runs the suite with XLA's default
-optimisation instead.
+The suite compiles with XLA's default optimisation. With
+`jaxnav.experiments.runner.FAST_COMPILE_FLAGS` it took 28 min of tests on a slow 2-core host
+(2026-12-20; 53 min without them and before that day's `slow` marks), but the seed-batch
+training test then produced NaN parameters in the vmapped run: those flags change results, so
+the tests do not use them.
 """
 
 import os
@@ -13,13 +13,9 @@ from pathlib import Path
 
 import jax
 
-from jaxnav.experiments.runner import use_fast_compile
-
 _CACHE = Path(
     os.environ.get("JAXNAV_TEST_CACHE", Path(__file__).resolve().parent.parent / ".jax_cache")
 )
-if os.environ.get("JAXNAV_TEST_FULL_OPT") != "1":
-    use_fast_compile()  # before any test starts a JAX backend
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

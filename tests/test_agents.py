@@ -189,8 +189,9 @@ def test_squash_matches_spec_formula_and_normalisation():
 
 def test_log_det_jacobian_matches_jacfwd():
     z = jax.random.normal(jax.random.PRNGKey(0), (64, 2)) * 1.5
-    jac = jax.vmap(jax.jacfwd(squash_normalised))(z)  # [64, 2, 2]
-    ref = jnp.log(jnp.abs(jnp.linalg.det(jac)))
+    with jax.enable_x64(True):  # the reference in float64: float32 jacfwd loses digits at |z| ~ 4
+        jac = jax.vmap(jax.jacfwd(squash_normalised))(jnp.asarray(z, jnp.float64))  # [64, 2, 2]
+        ref = np.asarray(jnp.log(jnp.abs(jnp.linalg.det(jac))))
     np.testing.assert_allclose(log_det_jacobian(z), ref, atol=1e-4)
     # Tails (float32 jacfwd loses precision there): float64 closed form, and no underflow.
     zt = np.array([[-12.0, 9.0], [15.0, -7.5], [80.0, -80.0]])

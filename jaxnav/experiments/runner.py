@@ -34,7 +34,9 @@ FAST_COMPILE_FLAGS = (
 )
 """XLA flags `python -m jaxnav.experiments paper --scale tiny` runs with (the command line only):
 a tiny run spends its time compiling, and these cut XLA's CPU compile time about 3x (measured
-on the tiny training program); they change speed, not results."""
+on the tiny training program). They change float rounding, and once more than that: under them
+the two-seed batch of `tests/test_training.py` trained to NaN parameters (2026-12-20, not yet
+explained), so tiny-scale numbers are smoke checks, never results."""
 
 
 def use_fast_compile() -> bool:
