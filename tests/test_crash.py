@@ -36,8 +36,7 @@ def launch(
 ) -> subprocess.Popen:
     """Start train.py with FLAGS (only `flags` if `bare`) writing `run`; stdout/stderr go to
     files beside the run."""
-    env = dict(os.environ)
-    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    env = dict(os.environ)  # with conftest's compilation cache
     env.pop("JAXNAV_FAULT", None)
     if fault:
         env["JAXNAV_FAULT"] = fault
@@ -165,7 +164,7 @@ def test_signal_checkpoints_exits_and_resumes_exactly(reference, tmp_path: Path,
         capture_output=True,
         text=True,
         timeout=600,
-        env={**os.environ, "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache")},
+        env=dict(os.environ),
     )
     assert resume.returncode == 0, resume.stderr[-3000:]
     assert resumed_at(resume.stdout, run) == 30  # nothing redone
@@ -298,17 +297,18 @@ def test_unwritable_run_folder_fails_before_compiling(tmp_path: Path, capsys, wh
 
     blocker = tmp_path / "blocker"
     if where == "read-only-folder":
-        if os.geteuid() == 0:
-            pytest.skip("running as root: a 0o500 folder is still writable for root")
-        blocker.mkdir(mode=0o500)
-        run = blocker / "run"
+        if os.geteuid() == 0:  # a 0o500 folder is still writable for root; /proc is not
+            blocker = Path("/proc")
+        else:
+            blocker.mkdir(mode=0o500)
+        run = blocker / "jaxnav-test-run"
     else:
         blocker.write_text("not a folder")
         run = blocker if where == "file-in-the-way" else blocker / "run"
     try:
         assert main(["--preset", "smoke", "--out", str(run)]) == 2
     finally:
-        if blocker.is_dir():
+        if blocker.is_dir() and blocker != Path("/proc"):
             blocker.chmod(0o700)
     err = capsys.readouterr().err
     assert f"run folder {run} is not writable" in err

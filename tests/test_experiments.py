@@ -14,7 +14,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax
 import pytest
 
 from jaxnav import experiments as ex
@@ -29,13 +28,11 @@ COMBOS = ("sac-ours-seed0", "sac-hu-seed0")
 
 
 def fast_env() -> dict[str, str]:
-    """Environment of a tiny subprocess: low XLA optimisation, the tests' compilation cache."""
+    """Environment of a tiny subprocess: low XLA optimisation (and, from conftest, the tests'
+    compilation cache)."""
     env = dict(os.environ)
     have = env.get("XLA_FLAGS", "").split()
     env["XLA_FLAGS"] = " ".join([*have, *(f for f in runner.FAST_COMPILE_FLAGS if f not in have)])
-    env["JAX_COMPILATION_CACHE_DIR"] = str(jax.config.jax_compilation_cache_dir or "")
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
-    env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
     return env
 
 

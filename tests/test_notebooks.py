@@ -38,8 +38,7 @@ def test_notebook_is_stripped(path):
 # 02 trains and evaluates a tiny sweep (3 min on a slow 2-core host), which test_experiments
 # runs in the default suite too: it runs with -m slow.
 RUNS = [
-    pytest.param(p, marks=pytest.mark.slow) if p.stem == "02_paper_tables" else p
-    for p in NOTEBOOKS
+    pytest.param(p, marks=pytest.mark.slow) if p.stem == "02_paper_tables" else p for p in NOTEBOOKS
 ]
 
 

@@ -230,7 +230,7 @@ def train(*flags: str, limit: int | None = None) -> subprocess.CompletedProcess:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # fail the write instead of killing
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(ROOT / ".jax_cache")}
+    env = dict(os.environ)  # with conftest's compilation cache
     env.pop("JAXNAV_FAULT", None)
     return subprocess.run(
         [sys.executable, str(ROOT / "train.py"), *flags],

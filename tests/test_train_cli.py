@@ -23,8 +23,7 @@ PERIODIC += ["--periodic-eval-trials", "5"]
 
 
 def train(*flags: str, check: bool = True) -> subprocess.CompletedProcess:
-    env = dict(os.environ)
-    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    env = dict(os.environ)  # with conftest's compilation cache
     proc = subprocess.run(
         [sys.executable, str(ROOT / "train.py"), *flags],
         cwd=ROOT,

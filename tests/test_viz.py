@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -140,10 +139,7 @@ def test_demo_help_documents_every_flag(capsys):
 
 
 def test_demo_cli_writes_png(tmp_path):
-    env = dict(os.environ, MPLBACKEND="Agg")
-    cache = jax.config.jax_compilation_cache_dir
-    if cache:
-        env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    env = dict(os.environ, MPLBACKEND="Agg")  # with conftest's compilation cache
     cmd = [sys.executable, "-m", "jaxnav.demo", "--robots", "2", "--steps", "40"]
     cmd += ["--map", str(ROOT / "maps" / "train_small.yaml"), "--out", str(tmp_path / "demo")]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
