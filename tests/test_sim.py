@@ -13,7 +13,7 @@ from jaxnav import EnvConfig, MapBank, lidar_scan
 from jaxnav.maps import Map
 from jaxnav.reference import ref_collides, ref_known_cells, ref_lidar, ref_move
 from jaxnav.sim.kinematics import collides, move
-from jaxnav.sim.knowledge import make_knowledge_grid, update_knowledge
+from jaxnav.sim.knowledge import NEAR, WIDE_EXTENT, make_knowledge_grid, update_knowledge
 from jaxnav.sim.lidar import beam_offsets, decimate, scan_bank
 from jaxnav.sim.spawn import sample_start_goal
 
@@ -346,6 +346,25 @@ def test_gain_within_ten_percent_of_exact_traversal_on_random_episodes(max_range
         total += want[1:].sum()
     assert total > 0
     assert err / total <= 0.10, err / total
+
+
+def test_cells_beside_the_sensor_lie_within_near_of_its_cell() -> None:
+    """Only a (2 NEAR + 1)^2 block around the sensor's cell gets the beside-the-sensor tests:
+    every box wider than WIDE_EXTENT, or within a quarter cell, must lie inside it."""
+    rng = np.random.default_rng(0)
+    k = np.arange(-6, 7)  # cell offsets from the sensor's cell
+    for fx, fy in rng.uniform(0.0, 1.0, (200, 2)):  # the sensor's place inside its cell
+        x0, y0 = np.meshgrid(k - fx, k - fy)  # box lower-left corners in cells, sensor at 0
+        corners = [(x0 + i, y0 + j) for i in (0, 1) for j in (0, 1)]
+        angles = np.stack([np.arctan2(cy, cx) for cx, cy in corners])
+        turns = np.angle(np.exp(1j * (angles - angles[0])))
+        extent = turns.max(0) - turns.min(0)
+        dx = np.maximum(np.maximum(x0, -(x0 + 1)), 0.0)
+        dy = np.maximum(np.maximum(y0, -(y0 + 1)), 0.0)
+        beside = (extent > WIDE_EXTENT) | (dx**2 + dy**2 < 0.25**2)
+        ky, kx = np.meshgrid(k, k, indexing="ij")
+        assert beside.any()
+        assert (np.maximum(np.abs(kx), np.abs(ky))[beside] <= NEAR).all()
 
 
 # ----------------------------------------------------------------------------- spawning

@@ -33,6 +33,12 @@ from jaxnav.sim.lidar import beam_offsets, rotate_beams
 WIDE_EXTENT = math.radians(45.0)
 """Cells wider than this as seen from the sensor (the few right beside it) skip the beam test."""
 
+NEAR = math.ceil(math.sqrt(2.0) / (2.0 * math.sin(WIDE_EXTENT / 2.0)))
+"""Cells each side of the sensor's own cell that can be beside it (2). Two points at least D from
+the sensor and an angle t apart are at least 2 D sin(t / 2) apart, so a box of diagonal
+kc * sqrt(2) seen wider than WIDE_EXTENT lies nearer than kc * sqrt(2) / (2 sin(WIDE_EXTENT / 2))
+(1.85 kc), and a cell k rows or columns from the sensor's own is at least (k - 1) kc away."""
+
 
 @dataclass(frozen=True)
 class KnowledgeGrid:
@@ -117,9 +123,48 @@ def visible_cells(
     y0, y1 = qy[:va, None], qy[1 : va + 1, None]
     seen_x = jnp.where(x0 > 0, edge_x[:, :-1], (x1 < 0) & edge_x[:, 1:])
     seen_y = jnp.where(y0 > 0, edge_y[:-1, :], (y1 < 0) & edge_y[1:, :])
+    seen = seen_x | seen_y
+    # The cells beside the sensor all lie within NEAR cells of its own cell: only that block
+    # needs the extra tests.
+    ia = jnp.floor((y - oy) / kc).astype(jnp.int32) - a0
+    ib = jnp.floor((x - ox) / kc).astype(jnp.int32) - b0
+    na, nb = min(2 * NEAR + 1, va), min(2 * NEAR + 1, vb)
+    ra = jnp.clip(ia - NEAR, 0, va - na)
+    rb = jnp.clip(ib - NEAR, 0, vb - nb)
+    near = _near_cells(
+        jax.lax.dynamic_slice(seen, (ra, rb), (na, nb)),
+        jax.lax.dynamic_slice(bearing, (ra, rb), (na + 1, nb + 1)),
+        jax.lax.dynamic_slice(qx, (rb,), (nb + 1,)),
+        jax.lax.dynamic_slice(qy, (ra,), (na + 1,)),
+        theta,
+        kc,
+        cfg,
+    )
+    seen = jax.lax.dynamic_update_slice(seen, near, (ra, rb))
+    return seen & in_grid, (a0, b0)
+
+
+def _near_cells(
+    seen: jax.Array,
+    bearing: jax.Array,
+    qx: jax.Array,
+    qy: jax.Array,
+    theta: jax.Array,
+    kc: float,
+    cfg: EnvConfig,
+) -> jax.Array:
+    """`seen` [a, b] of a block of cells around the sensor, corrected for the cells beside it.
+
+    The sensor's own cell is seen; a box within a quarter cell of the sensor, or wider than
+    WIDE_EXTENT as seen from it, counts as seen unless it lies in the blind sector behind it
+    (its faces are too wide for the beam test). `bearing` [a + 1, b + 1] are the block's corner
+    bearings relative to the heading, `qx` [b + 1] and `qy` [a + 1] its corner lines in metres
+    relative to the sensor.
+    """
+    va, vb = seen.shape
+    x0, x1 = qx[None, :vb], qx[None, 1 : vb + 1]
+    y0, y1 = qy[:va, None], qy[1 : va + 1, None]
     inside = (x0 <= 0) & (x1 >= 0) & (y0 <= 0) & (y1 >= 0)
-    # Boxes right beside the sensor (within a quarter cell, or an angular extent over
-    # WIDE_EXTENT) count as seen unless they lie in the blind sector behind it.
     b00 = bearing[:va, :vb]
     turns = [wrap_once(bearing[i : i + va, j : j + vb] - b00) for i, j in ((0, 1), (1, 0), (1, 1))]
     extent = _max(*turns, 0.0) - _min(*turns, 0.0)
@@ -128,8 +173,7 @@ def visible_cells(
     beside = (dx * dx + dy * dy < (0.25 * kc) ** 2) | (extent > WIDE_EXTENT)
     phi = wrap_once(arctan2(y0 + 0.5 * kc, x0 + 0.5 * kc) - theta)  # bearing of the centre
     near_seen = jnp.abs(phi) <= math.radians(cfg.fov_deg) / 2.0 + math.pi / 4
-    seen = inside | jnp.where(beside, near_seen, seen_x | seen_y)
-    return seen & in_grid, (a0, b0)
+    return inside | jnp.where(beside, near_seen, seen)
 
 
 def _max(*values):
