@@ -244,12 +244,13 @@ def test_corrupt_newest_checkpoint_is_named_and_the_previous_one_used(
         (lambda c: c.update(run_format=99), [], "run_format (run 99, now 1)"),
         (None, ["--hidden", "16", "16"], "agent.hidden (run [32, 32], now [16, 16])"),
         (None, ["--algo", "td3"], "agent.algo (run sac, now td3)"),
+        (None, ["--seed", "3"], "seed (run 0, now 3)"),
         (None, ["--env.max-steps", "7"], "env.max_steps (run 500, now 7)"),
         (None, ["--agent.critic-lr", "1e-4"], "agent.critic_lr (run 0.0003, now 0.0001)"),
         (None, ["--log-every", "20"], "run.log_every (run 10, now 20)"),
         (None, ["--total-steps", "240"], "total_steps (run 480, now 240: the budget may only"),
     ],
-    ids=["version", "format", "hidden", "algo", "env", "agent", "run", "budget"],
+    ids=["version", "format", "hidden", "algo", "seed", "env", "agent", "run", "budget"],
 )
 def test_resume_refuses_an_incompatible_run_folder(
     reference, tmp_path: Path, capsys, edit, flags, message

@@ -173,7 +173,8 @@ def test_global_schedule_switches_every_robot_together() -> None:
     maps = [room_with_boxes(6.0, 6.0, 2, seed=s) for s in range(4)]
     cfg = CFG.replace(max_steps=1, map_switch_episodes=8, map_schedule="global")
     env, params = make_env(maps, cfg)
-    _, state = env.batch_reset(jax.random.PRNGKey(0), params, 4)
+    # (Jitted: an eager vmapped reset runs op by op, about a minute here.)
+    _, state = jax.jit(env.batch_reset, static_argnums=2)(jax.random.PRNGKey(0), params, 4)
     assert len(set(np.asarray(state.map_id).tolist())) == 1
     step = jax.jit(env.batch_step)
     seen = []

@@ -189,13 +189,6 @@ def test_a_broken_map_file_is_named_and_leaves_no_run_folder(tmp_path: Path) -> 
     assert not (tmp_path / "r").exists()
 
 
-def test_resume_refuses_a_different_config(tmp_path: Path) -> None:
-    run = tmp_path / "run"
-    train(*SMOKE, *NO_FINAL_EVAL, "--total-steps", "400", "--out", str(run))
-    proc = train(*SMOKE, "--total-steps", "400", "--seed", "3", "--resume", str(run), check=False)
-    assert proc.returncode == 2 and "seed" in proc.stderr
-
-
 def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(
     tmp_path: Path, capsys
 ) -> None:
