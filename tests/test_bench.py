@@ -54,6 +54,27 @@ def test_bench_env_quick_prints_json_with_positive_jaxnav_numbers():
     assert doc["machine"]["jax"]
 
 
+def test_bench_env_per_map_mode_times_each_map():
+    # One small map, two robots, peers skipped: the per-map document, not the speed.
+    argv = ["--maps", "procedural:boxes:size=8", "--sizes", "2", "--steps", "2"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxnav.bench", "env", *argv, "--repeats", "1", "--skip-peers"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    doc = json.loads(proc.stdout)
+    assert doc["bench"] == "env" and doc["mode"] == "per-map" and doc["sizes"] == [2]
+    (name,) = doc["maps"]
+    entry = doc["maps"][name]
+    assert entry["size_m"] == [8.0, 8.0]
+    assert entry["robot_steps_per_s"]["2"] > 0
+    assert entry["jaxnav_over_jaxmarl"] == {"2": None}  # JaxMARL skipped
+    assert doc["jaxmarl"] is None
+
+
 def test_bench_parts_times_every_part_of_the_step(capfd):
     from jaxnav.bench import parts
 

@@ -21,11 +21,18 @@ indented.
 
     python -m jaxnav.bench env                       # sizes 1 64 1024 4096
     python -m jaxnav.bench env --quick --skip-peers  # CI smoke test, well under a minute
+    python -m jaxnav.bench env --maps all --sizes 1024  # per map, against JaxMARL
+
+Per-map mode (``--maps``): jaxnav's step on each map and JaxMARL's auto-reset step (its own
+generated maps; the same runner for every map) are timed round-robin in one run per size, so the
+ratios of every map share the machine's load. The NumPy reference and the memory check are left
+out there.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.metadata
 import math
 import time
@@ -393,9 +400,95 @@ def ratios(results: dict, sizes) -> dict:
     return out
 
 
+def map_summary(m) -> dict:
+    """Cells, resolution and size of a `Map` for the document."""
+    return {
+        "cells": list(m.occupied.shape),
+        "resolution_m": m.resolution,
+        "size_m": [m.occupied.shape[1] * m.resolution, m.occupied.shape[0] * m.resolution],
+    }
+
+
+def run_per_map(args: argparse.Namespace) -> dict:
+    """The per-map document (`--maps`): jaxnav on each map and JaxMARL, round-robin per size."""
+    from jaxnav.mapgen import load_maps
+    from jaxnav.maps import bundled_map_names
+
+    sizes = list(args.sizes or (QUICK_SIZES if args.quick else DEFAULT_SIZES))
+    steps = args.steps or (QUICK_STEPS if args.quick else None)
+    repeats = args.repeats or (2 if args.quick else 3)
+    specs = bundled_map_names() if args.maps == ["all"] else args.maps
+    maps = load_maps(specs)
+    machine = machine_info()
+    cfg = EnvConfig()
+    envs = {m.name: jaxnav.make_env([m], cfg) for m in maps}
+    makers: dict[str, Maker] = {}
+    for name, (env, params) in envs.items():
+        reset = jax.jit(env.batch_reset, static_argnums=2)
+        makers[name] = functools.partial(
+            lambda n, k, env, params, reset: jaxnav_runner(env, params, reset, n, k, repeats),
+            env=env, params=params, reset=reset,
+        )  # fmt: skip
+    implementations = {"jaxnav": {"beams": cfg.num_beams, "max_range_m": cfg.max_range}}
+    if not args.skip_peers:
+        jm_makers, implementations["jaxmarl"] = bench_jaxmarl(repeats)
+        makers["jaxmarl"] = jm_makers["jaxmarl"]
+    t0 = time.perf_counter()
+    results: dict[str, dict[str, Entry]] = {name: {} for name in makers}
+    for n in sizes:
+        k = steps or auto_steps(n)
+        runners = {}
+        for name, make in makers.items():
+            log(f"env --maps: {name}, N={n}")
+            made = make(n, k)
+            if isinstance(made, Runner):
+                runners[name] = made
+            else:
+                results[name][str(n)] = null_entry(made)
+        for name, entry in measure(runners).items():
+            results[name][str(n)] = entry
+        del runners
+
+    def rate(name, n):
+        return (results.get(name, {}).get(str(n)) or {}).get("robot_steps_per_s")
+
+    per_map = {
+        m.name: {
+            **map_summary(m),
+            "robot_steps_per_s": {str(n): rate(m.name, n) for n in sizes},
+            "jaxnav_over_jaxmarl": {
+                str(n): rate(m.name, n) / rate("jaxmarl", n)
+                if rate(m.name, n) and rate("jaxmarl", n)
+                else None
+                for n in sizes
+            },
+        }
+        for m in maps
+    }
+    doc = {
+        "bench": "env",
+        "mode": "per-map",
+        "date": now_utc(),
+        "machine": machine,
+        "commit": git_commit(),
+        "argv": args.argv,
+        "sizes": sizes,
+        "steps_per_call": {str(n): steps or auto_steps(n) for n in sizes},
+        "repeats": repeats,
+        "maps": per_map,
+        "jaxmarl": results.get("jaxmarl"),
+        "implementations": implementations,
+        "total_s": time.perf_counter() - t0,
+    }
+    doc["machine"]["loadavg_end"] = loadavg()
+    return doc
+
+
 def run(args: argparse.Namespace) -> dict:
     """The `env` benchmark document."""
     jax.config.update("jax_enable_compilation_cache", False)
+    if args.maps:
+        return run_per_map(args)
     sizes = list(args.sizes or (QUICK_SIZES if args.quick else DEFAULT_SIZES))
     steps = args.steps or (QUICK_STEPS if args.quick else None)
     repeats = args.repeats or (2 if args.quick else 3)
@@ -407,12 +500,7 @@ def run(args: argparse.Namespace) -> dict:
         "machine": machine_info(),
         "commit": git_commit(),
         "argv": args.argv,
-        "map": {
-            "path": str(map_path),
-            "cells": list(m.occupied.shape),
-            "resolution_m": m.resolution,
-            "size_m": [m.occupied.shape[1] * m.resolution, m.occupied.shape[0] * m.resolution],
-        },
+        "map": {"path": str(map_path), **map_summary(m)},
         "sizes": sizes,
         "steps_per_call": {str(n): steps or auto_steps(n) for n in sizes},
         "repeats": repeats,
@@ -466,6 +554,11 @@ def build_parser() -> argparse.ArgumentParser:
         f"--quick: {' '.join(map(str, QUICK_SIZES))})",
     )  # fmt: skip
     p.add_argument("--map", default=str(DEFAULT_MAP), help="map YAML (default: %(default)s)")
+    p.add_argument(
+        "--maps", nargs="+", metavar="MAP",
+        help="per-map mode: bundled map names, map YAML paths or procedural specs ('all' = every "
+        "bundled map), each timed beside JaxMARL in one run (replaces --map; no NumPy reference)",
+    )  # fmt: skip
     p.add_argument(
         "--steps", type=int, metavar="K",
         help="steps per timed jitted scan (default: about 8192/N, clamped to 4..64; "
