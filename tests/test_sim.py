@@ -143,6 +143,7 @@ def test_decimate_takes_group_minima() -> None:
     np.testing.assert_allclose(out, (684 - np.arange(57) * 12 - 11) / 10.0 / 20.0, rtol=1e-6)
 
 
+@pytest.mark.slow  # an eager scan, about a minute; test_env's jit/no-jit test runs it in the step
 def test_lidar_jit_and_no_jit_agree() -> None:
     m = scattered_map(5, size_m=4.0)
     bank = bank_of(m)
