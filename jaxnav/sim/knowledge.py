@@ -5,8 +5,9 @@ every beam through the grid, every cell face in view is tested at once: the bear
 face's two corners give the beams aimed at it, the longest of their reaches along the face's
 axis is read from a sparse max-table in two gathers, and the face counts as crossed when that
 reach gets past the face's plane. A cell is seen when the face it shows the sensor is crossed.
-Cells right beside the sensor count as seen unless they lie in the blind sector behind it.
-Tests bound the error against an exact traversal of every beam.
+Cells right beside the sensor count as seen unless they lie in the blind sector behind it;
+those tests run on the (2 NEAR + 1)^2 block around the sensor's cell, the only cells they can
+apply to. Tests bound the error against an exact traversal of every beam.
 
 Speed on a CPU decides the layout: corner bearings come from a polynomial arctan2
 (`jaxnav.sim.angles`) and are computed once per lattice corner (in a row loop, so XLA stores
