@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from jaxnav import experiments as ex
@@ -230,6 +231,19 @@ def test_return_curve_weighs_rows_by_episodes(tmp_path):
     x, y = tables.return_curve(csv, window=5)
     assert x.tolist() == [1, 4, 14]
     assert y.tolist() == pytest.approx([10.0, 10.0 / 4, 1.0])  # rows within 5 episodes
+
+
+def test_seed_band_is_the_mean_and_range_over_the_common_episodes():
+    x = np.array([0.0, 10.0, 20.0])
+    curves = [(x, np.full(3, 1.0)), (x + 5.0, np.full(3, 3.0)), (x, np.array([2.0, 4.0, 6.0]))]
+    grid, mean, low, high = tables.seed_band(curves, points=5)
+    assert grid.tolist() == [5.0, 8.75, 12.5, 16.25, 20.0]  # where all three have data
+    third = np.interp(grid, x, [2.0, 4.0, 6.0])
+    np.testing.assert_allclose(mean, (1.0 + 3.0 + third) / 3)
+    np.testing.assert_allclose(low, 1.0)
+    np.testing.assert_allclose(high, np.maximum(third, 3.0))
+    assert tables.seed_band(curves[:1]) is None  # one seed: drawn as a line
+    assert tables.seed_band([(x, x), (x + 30.0, x)]) is None  # no common range
 
 
 def test_bad_arguments_exit_2(capsys):

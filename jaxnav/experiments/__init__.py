@@ -12,7 +12,8 @@ test maps (default fidelity) and the sim-to-sim maps (realistic fidelity), and w
   overlaps the next best column's;
 * `DIR/results.json`: every EvalRecord, the pooled rates and intervals, the significance marks;
 * `DIR/reward_curves.png`: moving average of the episode return against episodes from each
-  run's `metrics.csv`, one panel per reward, TD3 red and SAC blue (the paper's reward figure).
+  run's `metrics.csv`, one panel per reward, TD3 red and SAC blue (the paper's reward figure);
+  with several seeds, their mean and min-max band.
 
 Seeds run sequentially (one after another, like every combination); with several seeds a
 column pools the trials of all seeds (the interval then ignores the spread between seeds, which

@@ -339,10 +339,28 @@ def return_curve(metrics_csv: Path, window: int) -> tuple[np.ndarray, np.ndarray
     return ep, (csum[idx] - csum[lo]) / (ccount[idx] - ccount[lo])
 
 
+def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200):
+    """Mean and min-max band over seeds of return curves [(episodes, values)], on a grid of
+    `points` episode counts where every curve has data (their common range): (grid, mean, low,
+    high), each [points]; None when fewer than two curves overlap."""
+    curves = [(x, y) for x, y in curves if len(x)]
+    if len(curves) < 2:
+        return None
+    start = max(float(x[0]) for x, _ in curves)
+    stop = min(float(x[-1]) for x, _ in curves)
+    if stop <= start:
+        return None
+    grid = np.linspace(start, stop, points)
+    ys = np.stack([np.interp(grid, x, y) for x, y in curves])
+    return grid, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0)
+
+
 def plot_reward_curves(
     out: Path, todo: Sequence[Combo], rewards: Sequence[str], window: int, path: Path
 ) -> Path:
-    """The paper's reward figure: one panel per reward, TD3 red, SAC blue, one line per seed."""
+    """The paper's reward figure: one panel per reward, TD3 red, SAC blue (the `sac_delayed`
+    variant green); with several seeds, their mean and their min-max band (`seed_band`),
+    else one line per run."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -352,7 +370,7 @@ def plot_reward_curves(
     fig = Figure(figsize=(5.2 * ncols, 3.4 * nrows))
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-    colors = {"td3": "tab:red", "sac": "tab:blue"}
+    colors = {"td3": "tab:red", "sac": "tab:blue", "sac_delayed": "tab:green"}
     names = {
         "cimurs": "Reward function of Cimurs et al.",
         "hu": "Reward function of Hu et al.",
@@ -360,21 +378,31 @@ def plot_reward_curves(
         "ours": "Our reward function",
     }
     for ax, reward in zip(axes, panels, strict=False):
-        seen = set()
+        groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         for c in todo:
-            if c.reward != reward:
+            if c.reward == reward:
+                curve = return_curve(c.run_dir / "metrics.csv", window)
+                if len(curve[0]):
+                    groups.setdefault(c.algo if c.variant == "paper" else c.variant, []).append(
+                        curve
+                    )
+        for name, curves in groups.items():
+            color = colors.get(name, "tab:gray")
+            band = seed_band(curves)
+            if band is None:
+                for i, (x, y) in enumerate(curves):
+                    label = name.upper() if i == 0 else None
+                    ax.plot(x, y, color=color, lw=1.4, alpha=0.85, label=label)
                 continue
-            x, y = return_curve(c.run_dir / "metrics.csv", window)
-            if not len(x):
-                continue
-            label = c.algo.upper() if c.algo not in seen else None
-            seen.add(c.algo)
-            ax.plot(x, y, color=colors.get(c.algo, "tab:gray"), lw=1.4, alpha=0.85, label=label)
+            grid, mean, low, high = band
+            ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
+            label = f"{name.upper()} (mean, min-max of {len(curves)} seeds)"
+            ax.plot(grid, mean, color=color, lw=1.6, label=label)
         ax.set_title(names.get(reward, f"Reward {reward}"), fontsize=10)
         ax.set_xlabel("episodes")
         ax.set_ylabel(f"return (moving avg, {window} ep.)")
         ax.grid(alpha=0.3)
-        if seen:
+        if groups:
             ax.legend(fontsize=8, loc="best")
         else:
             ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes)
