@@ -654,7 +654,8 @@ def split_map_spec(spec: str | Path) -> tuple[str, dict[str, str]]:
 
 def load_maps(specs: Sequence[str | Path]) -> list[Map]:
     """Maps from `--maps` entries, in order: map YAML paths, bundled map names (`train_small`,
-    see `jaxnav.maps.bundled_map_names`) and `procedural:` specs (see `parse_procedural`).
+    see `jaxnav.maps.bundled_map_names`), `procedural:` specs (see `parse_procedural`) and the
+    held-out suite's `heldout:all` / `heldout:NAME,...` (see `jaxnav.heldout`).
 
     A relative path is read from the working directory and nowhere else. A file or name may end
     with options `:KEY=VALUE` (`MAP_OPTIONS`), e.g. `scan.yaml:unknown=obstacle`. Raises MapError
@@ -662,8 +663,18 @@ def load_maps(specs: Sequence[str | Path]) -> list[Map]:
     the bundled names) and two maps with the same stem (runs and evaluations key their records
     by stem).
     """
+    from jaxnav import heldout  # it draws on this module's layouts
+
     maps: list[Map] = []
     for spec in specs:
+        if heldout.is_heldout(spec):
+            try:
+                maps.extend(heldout.parse_heldout(str(spec)))
+            except ValueError as err:
+                raise MapError(
+                    spec, "spec", "heldout:all or heldout:NAME[,NAME]", str(err)
+                ) from None
+            continue
         if is_procedural(spec):
             try:
                 maps.extend(parse_procedural(str(spec)))

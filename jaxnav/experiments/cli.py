@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from pathlib import Path
 
 from jaxnav.experiments.protocol import ALGOS, REWARDS, SCALES, VARIANTS
@@ -17,6 +18,25 @@ DESCRIPTION = (
     "paper's Tables 3-5 (tables.md, results.json) and its reward figure (reward_curves.png)."
 )
 """The head of `--help`."""
+
+GENERALISATION = (
+    "Evaluate a policy by the paper's protocol on the held-out suite (jaxnav.heldout): "
+    "generated maps 15-60 m across at 0.03, 0.05 and 0.1 m, offices, rooms, halls and traps "
+    "with ragged and broken walls, unknown patches and thin table legs, 15 start/goal pairs "
+    "per map drawn from a fixed seed. Writes eval.py's JSON document and prints its table "
+    "(success, collision and timeout rates with intervals, stuck counts)."
+)
+"""The head of `generalisation --help` (the suite's names are appended)."""
+
+
+def _suite_names() -> list[str]:
+    """One line per held-out map: name, kind, size and resolution."""
+    from jaxnav.heldout import SUITE
+
+    return [
+        f"{s.name}: {s.kind}, {s.size_m[0]:g} x {s.size_m[1]:g} m at {s.resolution} m"
+        for s in SUITE
+    ]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -61,12 +81,66 @@ def _parser() -> argparse.ArgumentParser:
     paper.add_argument(
         "--quiet", action="store_true", help="hide train.py/eval.py output (shown on failure)"
     )
+    gen = sub.add_parser(
+        "generalisation",
+        help="evaluate a run (or an actor) on the held-out suite of SLAM-like generated maps",
+        description=textwrap.fill(GENERALISATION, 88)
+        + "\n\nmaps:\n  "
+        + "\n  ".join(_suite_names()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    source = gen.add_mutually_exclusive_group(required=True)
+    source.add_argument("--run", help="run folder (its config and newest checkpoint)")
+    source.add_argument("--actor", help="exported actor.npz instead of a run")
+    gen.add_argument(
+        "--maps", nargs="+", default=None, metavar="NAME",
+        help="suite maps to evaluate (default: all of them)",
+    )  # fmt: skip
+    gen.add_argument("--trials", type=int, default=150, help="trials per map (150)")
+    gen.add_argument("--seed", type=int, default=0, help="trial seed (0)")
+    gen.add_argument(
+        "--out", default=None,
+        help="output JSON (RUN/eval_heldout.json; with --actor, eval_heldout.json beside it)",
+    )  # fmt: skip
     return p
+
+
+def generalisation(args: argparse.Namespace) -> int:
+    """`python -m jaxnav.experiments generalisation`: eval.py's protocol on the suite."""
+    from jaxnav import heldout
+    from jaxnav.config import ConfigError, EvalConfig
+    from jaxnav.run import evaluate as run_evaluate
+
+    names = args.maps or list(heldout.NAMES)
+    unknown = [n for n in names if n not in heldout.NAMES]
+    if unknown:
+        print(f"experiments: error: unknown held-out maps {unknown}", file=sys.stderr)
+        return 2
+    src = Path(args.run or args.actor)
+    out = args.out or str((src if args.run else src.parent) / "eval_heldout.json")
+    try:
+        cfg = EvalConfig(
+            run=args.run,
+            actor=args.actor,
+            map=(heldout.PREFIX + ",".join(names),),
+            trials=args.trials,
+            seed=args.seed,
+            out=out,
+        )
+        doc = run_evaluate.evaluate(run_evaluate.plan(cfg))
+    except (ConfigError, ValueError) as err:
+        print(f"experiments: error: {err}", file=sys.stderr)
+        return 2
+    print(run_evaluate.markdown_table(doc["maps"]))
+    print(f"experiments: wrote {out}", file=sys.stderr)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `python -m jaxnav.experiments`; returns the exit status."""
     args = _parser().parse_args(argv)
+    if args.command == "generalisation":
+        return generalisation(args)
     from jaxnav.rewards import available_rewards
 
     unknown = [r for r in args.rewards if r not in available_rewards()]
