@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from jaxnav.mapgen import (
+from jaxnav.layout import (
     DOOR_M,
     INNER_WALL_M,
     PROCEDURAL_KINDS,
