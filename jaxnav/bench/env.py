@@ -383,12 +383,36 @@ def bench_jaxmarl(repeats: int) -> tuple[dict[str, Maker], dict]:
     return {"jaxmarl": maker(True), "jaxmarl_no_reset": maker(False)}, meta
 
 
+def time_sizes(makers: dict[str, Maker], sizes, steps) -> dict[str, dict[str, Entry]]:
+    """{name: {str(N): Entry}}: per size, every maker's runner timed round-robin with the others
+    (`steps` per call, or `auto_steps`); a maker's reason where it has no runner."""
+    results: dict[str, dict[str, Entry]] = {name: {} for name in makers}
+    for n in sizes:
+        k = steps or auto_steps(n)
+        runners = {}
+        for name, make in makers.items():
+            made = make(n, k)
+            if isinstance(made, Runner):
+                runners[name] = made
+            else:
+                log(f"{name}: N={n} {made}")
+                results[name][str(n)] = null_entry(made)
+        for name, entry in measure(runners).items():
+            results[name][str(n)] = entry
+        del runners
+    return results
+
+
+def rate_of(results: dict, impl: str, n: int) -> float | None:
+    """robot_steps_per_s of `impl` at N = `n` in `time_sizes`' results, or None."""
+    return (results.get(impl, {}).get(str(n)) or {}).get("robot_steps_per_s")
+
+
 def ratios(results: dict, sizes) -> dict:
     """jaxnav's rate over each peer's, per size (None where either is missing)."""
 
     def rate(impl, n):
-        entry = results.get(impl, {}).get(str(n)) or {}
-        return entry.get("robot_steps_per_s")
+        return rate_of(results, impl, n)
 
     out = {}
     for peer in IMPLEMENTATIONS[1:]:
@@ -434,23 +458,10 @@ def run_per_map(args: argparse.Namespace) -> dict:
         jm_makers, implementations["jaxmarl"] = bench_jaxmarl(repeats)
         makers["jaxmarl"] = jm_makers["jaxmarl"]
     t0 = time.perf_counter()
-    results: dict[str, dict[str, Entry]] = {name: {} for name in makers}
-    for n in sizes:
-        k = steps or auto_steps(n)
-        runners = {}
-        for name, make in makers.items():
-            log(f"env --maps: {name}, N={n}")
-            made = make(n, k)
-            if isinstance(made, Runner):
-                runners[name] = made
-            else:
-                results[name][str(n)] = null_entry(made)
-        for name, entry in measure(runners).items():
-            results[name][str(n)] = entry
-        del runners
+    results = time_sizes(makers, sizes, steps)
 
     def rate(name, n):
-        return (results.get(name, {}).get(str(n)) or {}).get("robot_steps_per_s")
+        return rate_of(results, name, n)
 
     per_map = {
         m.name: {
@@ -517,20 +528,7 @@ def run(args: argparse.Namespace) -> dict:
         )
         jm_makers, implementations["jaxmarl"] = bench_jaxmarl(repeats)
         makers.update(jm_makers)
-    results: dict[str, dict[str, Entry]] = {name: {} for name in makers}
-    for n in sizes:
-        k = steps or auto_steps(n)
-        runners = {}
-        for name, make in makers.items():
-            made = make(n, k)
-            if isinstance(made, Runner):
-                runners[name] = made
-            else:
-                log(f"{name}: N={n} {made}")
-                results[name][str(n)] = null_entry(made)
-        for name, entry in measure(runners).items():
-            results[name][str(n)] = entry
-        del runners
+    results = time_sizes(makers, sizes, steps)
     doc.update(
         results=results,
         ratios=ratios(results, sizes),
