@@ -481,6 +481,16 @@ TRAIN_MAPS = ("train_small", "train_medium", "train_large")
 """The bundled training maps (§9) by name (found from any folder), trained on by every preset but
 smoke."""
 
+TRANSFER_MAPS = (
+    "procedural:office:seed=0:count=2:size=30x14:res=0.05:slam=1",
+    "procedural:rooms:seed=0:count=2:size=18:res=0.03:slam=1",
+    "procedural:traps:seed=0:count=2:size=24:res=0.05:slam=1",
+    "procedural:boxes:seed=0:count=2:size=30:res=0.1:slam=1",
+)
+"""Procedural maps with SLAM artefacts (`jaxnav.artefacts`) that the `transfer` preset trains on
+beside `TRAIN_MAPS`: two each of offices, rooms, U-traps and a cluttered hall, 18-30 m across at
+0.03, 0.05 and 0.1 m, from training seeds (never the held-out suite's stream)."""
+
 BUDGET_FIELDS = ("total_steps", "total_episodes")
 """TrainConfig fields that may change when a run is resumed (its budget)."""
 
@@ -576,6 +586,24 @@ PRESETS: dict[str, Preset] = {
         "robots, two updates per iteration, terminal rewards spread over the last 3 "
         "transitions, 640k transitions on the three training maps (a new map every 500 of the "
         "batch's episodes)",
+    ),
+    "transfer": Preset(
+        TrainConfig(
+            agent=AgentConfig(hidden=(256, 256), batch_size=256),
+            env=EnvConfig(map_schedule="per-robot", map_switch_episodes=5),
+            maps=TRAIN_MAPS + TRANSFER_MAPS,
+            num_envs=32,
+            updates_per_iter=2,
+            buffer_size=1_000_000,
+            warmup_steps=10_000,
+            total_steps=640_000,
+            delayed_reward=True,
+            delayed_horizon=3,
+        ),
+        RunConfig(),
+        "the default's learner and budget on 11 maps at once: the three training maps and "
+        "eight SLAM-like procedural maps (offices, rooms, U-traps, a hall; 0.03-0.1 m cells), "
+        "each robot drawing a new map every 5 of its episodes",
     ),
     "smoke": Preset(
         TrainConfig(

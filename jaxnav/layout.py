@@ -237,9 +237,46 @@ def _traps(lay: Layout, rng: np.random.Generator) -> None:
     lay.scatter(rng, int(area / 40), sizes=(0.5, 1.5))
 
 
+def _office(lay: Layout, rng: np.random.Generator) -> None:
+    """A 2 m corridor along the map's long axis, rooms of 4-7 m on both sides, each with a door
+    on the corridor and some with a door to the next room; light clutter in the rooms."""
+    height, width = (s * lay.res for s in lay.occ.shape)
+    along_x = width >= height
+    length, depth = (width, height) if along_x else (height, width)
+    mid, half = depth / 2, 1.0
+    t = INNER_WALL_M / 2
+
+    def wall_across(a: float, b0: float, b1: float, doors=()) -> None:  # at a along the length
+        (lay.vwall if along_x else lay.hwall)(a, b0, b1, doors=doors)
+
+    def wall_along(b: float, a0: float, a1: float, doors=()) -> None:  # at b across the length
+        (lay.hwall if along_x else lay.vwall)(b, a0, a1, doors=doors)
+
+    edges = [0.0]
+    while length - edges[-1] > 9.0:
+        edges.append(edges[-1] + round(float(rng.uniform(4.0, 7.0)), 1))
+    edges.append(length)
+    for side in (mid - half, mid + half):
+        doors = [
+            round(float(rng.uniform(a + 1.0, b - 1.0)), 2)
+            for a, b in zip(edges[:-1], edges[1:], strict=True)
+        ]
+        wall_along(side, -t, length + t, doors)
+    for a in edges[1:-1]:
+        for b0, b1 in ((0.0, mid - half), (mid + half, depth)):
+            door = [round(float(rng.uniform(b0 + 1.0, b1 - 1.0)), 2)] if rng.random() < 0.4 else []
+            if b1 - b0 < 2.0 + DOOR_M:
+                door = []
+            wall_across(a, b0 - t, b1 + t, door)
+    h, w = lay.occ.shape
+    lay.scatter(rng, int(h * w * lay.res**2 / 40), sizes=(0.4, 1.0))
+
+
 PROCEDURAL_KINDS: dict[str, Callable[[Layout, np.random.Generator], None]] = {
     "boxes": _boxes,
     "rooms": _rooms,
     "traps": _traps,
+    "office": _office,
 }
-"""Kinds of `procedural` map: cluttered hall, rooms and doors, U-traps with clutter."""
+"""Kinds of `procedural` map: cluttered hall, rooms and doors, U-traps with clutter, offices on a
+corridor spine (the order fixes each kind's seed stream: new kinds go last)."""

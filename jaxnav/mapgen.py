@@ -24,6 +24,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 from scipy import ndimage
 
+from jaxnav import artefacts
 from jaxnav.config import EnvConfig
 from jaxnav.layout import (  # noqa: F401 (re-exported: the names mapgen always had)
     DOOR_M,
@@ -358,19 +359,33 @@ def procedural(
     width_m: float = 20.0,
     height_m: float | None = None,
     resolution: float = RESOLUTION,
+    slam: bool = False,
 ) -> Map:
     """A random walled map of `kind` (see `PROCEDURAL_KINDS`) for domain randomisation.
 
     The same arguments give the same map. Its free space is one connected region for both robot
-    radii (raises otherwise). `height_m` defaults to `width_m`; the name is `KIND_sSEED`.
+    radii (raises otherwise). `height_m` defaults to `width_m`; the name is `KIND_sSEED`. With
+    `slam`, the drawing gets the artefacts of a SLAM map (`jaxnav.artefacts`; as many tables and
+    blobs as `artefact_counts` gives for its size) from the same seed, its pockets filled, and
+    the name `KIND_slam_sSEED`.
     """
     if kind not in PROCEDURAL_KINDS:
         raise ValueError(
             f"unknown procedural kind {kind!r}; expected one of {list(PROCEDURAL_KINDS)}"
         )
-    lay = Layout(width_m, width_m if height_m is None else height_m, resolution)
-    PROCEDURAL_KINDS[kind](lay, np.random.default_rng([seed, list(PROCEDURAL_KINDS).index(kind)]))
-    return lay.to_map(f"{kind}_s{seed}")
+    height_m = width_m if height_m is None else height_m
+    lay = Layout(width_m, height_m, resolution)
+    rng = np.random.default_rng([seed, list(PROCEDURAL_KINDS).index(kind)])
+    PROCEDURAL_KINDS[kind](lay, rng)
+    if not slam:
+        return lay.to_map(f"{kind}_s{seed}")
+    tables, blobs = artefacts.artefact_counts(width_m, height_m)
+    occupied, band = artefacts.slam_artefacts(lay.occ, resolution, rng, tables, blobs)
+    occupied = artefacts.fill_pockets(occupied, resolution)
+    origin = (round(-band * resolution, 6),) * 2
+    m = map_from_array(occupied, resolution, origin, name=f"{kind}_slam_s{seed}")
+    check_connected(m)
+    return m
 
 
 def parse_procedural(spec: str) -> list[Map]:
@@ -378,14 +393,17 @@ def parse_procedural(spec: str) -> list[Map]:
 
     KIND is one of `PROCEDURAL_KINDS` (boxes, rooms, traps). Keys:
     `seed` (first seed, default 0), `count` (number of maps, seeds seed .. seed+count-1,
-    default 1), `size` (metres, `W` or `WxH`, default 20), `res` (metres per cell, default 0.05).
+    default 1), `size` (metres, `W` or `WxH`, default 20), `res` (metres per cell, default 0.05),
+    `slam` (1: with the artefacts of a SLAM map, see `procedural`; default 0).
     Example: `procedural:rooms:seed=3:count=8` gives eight 20 x 20 m room maps, seeds 3..10,
-    named rooms_s3 .. rooms_s10; `procedural:traps:size=30x20` one 30 x 20 m trap map.
+    named rooms_s3 .. rooms_s10; `procedural:traps:size=30x20` one 30 x 20 m trap map;
+    `procedural:office:size=30x14:res=0.03:slam=1` a SLAM-like office named office_slam_s0.
     """
     parts = spec.split(":")
     if len(parts) < 2 or parts[0] != "procedural":
         raise ValueError(f"expected 'procedural:KIND[:KEY=VALUE]...', got {spec!r}")
-    kind, options = parts[1], {"seed": "0", "count": "1", "size": "20", "res": str(RESOLUTION)}
+    kind = parts[1]
+    options = {"seed": "0", "count": "1", "size": "20", "res": str(RESOLUTION), "slam": "0"}
     for item in parts[2:]:
         key, sep, value = item.partition("=")
         if not sep or key not in options:
@@ -395,11 +413,14 @@ def parse_procedural(spec: str) -> list[Map]:
         seed, count = int(options["seed"]), int(options["count"])
         size = [float(v) for v in options["size"].lower().split("x")]
         res = float(options["res"])
-    except ValueError:
-        raise ValueError(f"{spec!r}: option values must be numbers, got {options}") from None
+        slam = {"0": False, "1": True}[options["slam"]]
+    except (KeyError, ValueError):
+        raise ValueError(
+            f"{spec!r}: option values must be numbers (slam 0 or 1), got {options}"
+        ) from None
     if count < 1 or len(size) not in (1, 2) or min(size) <= 0 or res <= 0:
         raise ValueError(f"{spec!r}: need count >= 1, size W or WxH > 0, res > 0")
-    return [procedural(kind, s, size[0], size[-1], res) for s in range(seed, seed + count)]
+    return [procedural(kind, s, size[0], size[-1], res, slam) for s in range(seed, seed + count)]
 
 
 PROCEDURAL_PREFIX = "procedural:"

@@ -269,6 +269,25 @@ def test_parse_procedural() -> None:
         "procedural:rooms:count=two",
         "procedural:rooms:count=0",
         "procedural:rooms:size=1x2x3",
+        "procedural:rooms:slam=yes",
     ):
         with pytest.raises(ValueError):
             mapgen.parse_procedural(bad)
+
+
+@pytest.mark.parametrize("kind", list(mapgen.PROCEDURAL_KINDS))
+def test_procedural_slam_maps_add_the_artefacts_to_the_same_drawing(kind: str) -> None:
+    """`slam=1` roughens the plain drawing of that seed: an unknown band around it, more
+    obstacle cells inside (blobs, bumps and legs outweigh the holes), still one free region."""
+    plain = mapgen.procedural(kind, 4, 16.0, 12.0, 0.05)
+    (rough,) = mapgen.parse_procedural("procedural:" + kind + ":seed=4:size=16x12:slam=1")
+    again = mapgen.procedural(kind, 4, 16.0, 12.0, 0.05, slam=True)
+    np.testing.assert_array_equal(rough.occupied, again.occupied)
+    assert rough.name == f"{kind}_slam_s4" and rough.origin[0] < 0 and rough.origin[1] < 0
+    band = round(-rough.origin[0] / 0.05)
+    inner = rough.occupied[band:-band, band:-band]
+    assert inner.shape == plain.occupied.shape and inner.sum() > plain.occupied.sum()
+    assert rough.occupied[:band].all() and rough.occupied[:, -band:].all()
+    for radius in RADII:
+        assert free_regions(rough, radius).max() == 1
+
