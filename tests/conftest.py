@@ -1,11 +1,16 @@
 """Shared test setup: a persistent JAX compilation cache, for this process and the
-`train.py`/`eval.py` subprocesses the tests start (they inherit the environment).
+`train.py`/`eval.py` subprocesses the tests start (they inherit the environment), and XLA's
+quick-compile flags for those subprocesses only.
 
-The suite compiles with XLA's default optimisation. With
-`jaxnav.experiments.runner.FAST_COMPILE_FLAGS` it took 28 min of tests on a slow 2-core host
-(2026-12-20; 53 min without them and before that day's `slow` marks), but the seed-batch
-training test then produced NaN parameters in the vmapped run: those flags change results, so
-the tests do not use them.
+In-process tests compile with XLA's default optimisation, as users run: the simulator's, the
+learners' and the evaluation's numbers are checked there. Subprocesses (`train.py`, `eval.py`, the
+experiment and bench CLIs, the notebooks, an installed wheel) get
+`jaxnav.experiments.runner.FAST_COMPILE_FLAGS` in $XLA_FLAGS: those tests check files, flags,
+resume, signals and provenance, and spend their time compiling, which the flags cut about 2.4x
+(measured on the seed-batch training test, 2026-12-21). A resumed run and its reference compile
+with the same flags, so bit-exact resume still holds; the numbers themselves change by float
+rounding (a vmapped seed batch drifted 2e-4 from the seed alone after 20 updates under them,
+against < 1e-4 without), which is why in-process tests keep the defaults.
 """
 
 import os
@@ -40,3 +45,18 @@ settings.register_profile(  # the soak run of each input kind, recorded in docs/
     "soak", max_examples=10_000, deadline=None, suppress_health_check=_FUZZ_HEALTH
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_configure(config) -> None:
+    """Start this process's XLA backend with default flags, then put FAST_COMPILE_FLAGS in the
+    environment its subprocesses inherit (not in an xdist controller: its workers inherit its
+    environment before their own backend starts, and set the flags themselves)."""
+    controller = not hasattr(config, "workerinput") and config.option.dist != "no"
+    if controller or os.environ.get("JAXNAV_TEST_SUBPROCESS_FLAGS") == "default":
+        return
+    from jaxnav.experiments.runner import FAST_COMPILE_FLAGS
+
+    jax.devices()  # the backend reads $XLA_FLAGS once, here: in-process tests keep the defaults
+    have = os.environ.get("XLA_FLAGS", "").split()
+    os.environ["XLA_FLAGS"] = " ".join([*have, *(f for f in FAST_COMPILE_FLAGS if f not in have)])
+

@@ -177,12 +177,15 @@ def test_soak_violations_detects_each_broken_invariant():
     from jaxnav.config import EnvConfig
 
     env, params = make_env([str(REPO / "maps" / "train_small.yaml")], EnvConfig())
-    obs, state = env.batch_reset(jax.random.PRNGKey(0), params, 4)
+    # Jitted: an eager vmapped reset compiles each of its operations (about a minute).
+    obs, state = jax.jit(env.batch_reset, static_argnums=2)(jax.random.PRNGKey(0), params, 4)
     info = {"final_obs": obs, "gain": jnp.zeros(4), "distance": jnp.ones(4)}
     reward = jnp.zeros(4)
 
+    count = jax.jit(lambda *args: violations(env, *args))
+
     def counts(obs=obs, state=state, reward=reward):
-        found = violations(env, params, state, obs, reward, info).tolist()
+        found = count(params, state, obs, reward, info).tolist()
         return dict(zip(VIOLATIONS, found, strict=True))
 
     assert counts() == dict.fromkeys(VIOLATIONS, 0)

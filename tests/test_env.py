@@ -44,11 +44,12 @@ def rollout(env, params, key, n_steps: int, num_envs: int = 4):
 
 def test_reset_and_step_shapes_and_ranges(env_params) -> None:
     env, params = env_params
-    obs, state = env.reset(jax.random.PRNGKey(0), params)
+    # Jitted: eagerly, every operation of reset and step would compile on its own.
+    obs, state = jax.jit(env.reset)(jax.random.PRNGKey(0), params)
     assert obs.shape == (61,) and obs.dtype == jnp.float32
     assert 0 <= float(obs[0]) <= 1 and -1 <= float(obs[1]) <= 1
     assert float(obs[2]) == 0 and float(obs[3]) == 0  # at rest after a reset
-    out = env.step(jax.random.PRNGKey(1), state, jnp.array([9.0, -9.0]), params)
+    out = jax.jit(env.step)(jax.random.PRNGKey(1), state, jnp.array([9.0, -9.0]), params)
     obs2, state2, reward, term, trunc, info = out
     np.testing.assert_allclose(state2.velocity, [0.5, -1.0])  # commands are clipped
     assert set(info) >= {"success", "collision", "timeout", "gain", "distance", "final_obs"}
@@ -85,7 +86,7 @@ def test_steps_match_the_numpy_robot(room) -> None:
     cfg = CFG.replace(exact_final_obs=True)
     env, params = make_env([room], cfg)
     params = params.replace(range_noise=jnp.float32(0.0))
-    obs, state = env.reset(jax.random.PRNGKey(7), params)
+    obs, state = jax.jit(env.reset)(jax.random.PRNGKey(7), params)
     robot = RefRobot(room, cfg)
     ref_obs = robot.reset(
         tuple(np.asarray(state.pose, float)), tuple(np.asarray(state.goal, float))
@@ -111,11 +112,11 @@ def test_auto_reset_hands_back_the_pre_reset_observation(room) -> None:
     env, params = make_env([room], cfg)
     params = params.replace(range_noise=jnp.float32(0.0))
     # Put the robot just short of its goal, driving at it: it must succeed this step.
-    _, state = env.reset(jax.random.PRNGKey(1), params)
+    _, state = jax.jit(env.reset)(jax.random.PRNGKey(1), params)
     x, y, th = (float(v) for v in state.pose)
     goal = jnp.array([x + 0.6 * math.cos(th), y + 0.6 * math.sin(th)])
-    _, state = env.reset_to(jax.random.PRNGKey(2), params, 0, state.pose, goal)
-    obs, nxt, reward, term, trunc, info = env.step(
+    _, state = jax.jit(env.reset_to)(jax.random.PRNGKey(2), params, 0, state.pose, goal)
+    obs, nxt, reward, term, trunc, info = jax.jit(env.step)(
         jax.random.PRNGKey(3), state, jnp.array([0.5, 0.0]), params
     )
     assert bool(info["success"]) and bool(term) and not bool(trunc)
@@ -134,7 +135,7 @@ def test_auto_reset_hands_back_the_pre_reset_observation(room) -> None:
 def test_timeout_is_terminal_for_ours_and_truncation_for_others(room) -> None:
     for reward, terminal in (("ours", True), ("cimurs", False), ("hu", False), ("grando", False)):
         env, params = make_env([room], CFG.replace(max_steps=3, reward=reward))
-        _, state = env.reset(jax.random.PRNGKey(0), params)
+        _, state = jax.jit(env.reset)(jax.random.PRNGKey(0), params)
         step = jax.jit(env.step)
         for t in range(3):  # spinning never collides nor arrives
             _, state, r, term, trunc, info = step(
@@ -149,15 +150,15 @@ def test_timeout_is_terminal_for_ours_and_truncation_for_others(room) -> None:
 def test_reward_constants_reach_the_strategy(room) -> None:
     cfg = CFG.replace(max_steps=1, reward="ours", reward_constants=reward_constants(r_timeout=-7))
     env, params = make_env([room], cfg)
-    _, state = env.reset(jax.random.PRNGKey(0), params)
-    out = env.step(jax.random.PRNGKey(1), state, jnp.array([0.0, 0.3]), params)
+    _, state = jax.jit(env.reset)(jax.random.PRNGKey(0), params)
+    out = jax.jit(env.step)(jax.random.PRNGKey(1), state, jnp.array([0.0, 0.3]), params)
     assert float(out[2]) == -7.0
 
 
 def test_per_robot_schedule_redraws_after_k_episodes() -> None:
     maps = [room_with_boxes(6.0, 6.0, 2, seed=s) for s in range(4)]
     env, params = make_env(maps, CFG.replace(max_steps=1, map_switch_episodes=3))
-    _, state = env.reset(jax.random.PRNGKey(0), params, map_id=2)
+    _, state = jax.jit(env.reset)(jax.random.PRNGKey(0), params, 2)
     step = jax.jit(env.step)
     ids = []
     for t in range(12):  # every step times out, so every step ends an episode

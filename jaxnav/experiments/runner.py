@@ -34,9 +34,11 @@ FAST_COMPILE_FLAGS = (
 )
 """XLA flags `python -m jaxnav.experiments paper --scale tiny` runs with (the command line only):
 a tiny run spends its time compiling, and these cut XLA's CPU compile time about 3x (measured
-on the tiny training program). They change float rounding, and once more than that: under them
-the two-seed batch of `tests/test_training.py` trained to NaN parameters (2026-12-20, not yet
-explained), so tiny-scale numbers are smoke checks, never results."""
+on the tiny training program; 2.4x on the seed-batch test of `tests/test_training.py`). They
+change float rounding: that test's vmapped seed drifted 2e-4 from the seed alone after 20
+updates under them (2026-12-21; < 1e-4 without, and a NaN seen once on 2026-12-20 did not
+recur), so tiny-scale numbers are smoke checks, never results. The tests' subprocesses compile
+with them (tests/conftest.py)."""
 
 
 def use_fast_compile() -> bool:
