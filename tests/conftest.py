@@ -59,4 +59,3 @@ def pytest_configure(config) -> None:
     jax.devices()  # the backend reads $XLA_FLAGS once, here: in-process tests keep the defaults
     have = os.environ.get("XLA_FLAGS", "").split()
     os.environ["XLA_FLAGS"] = " ".join([*have, *(f for f in FAST_COMPILE_FLAGS if f not in have)])
-

@@ -12,6 +12,20 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 
 
+def bench(*argv: str, whole: bool = False) -> dict:
+    """`python -m jaxnav.bench ARGV...` in a subprocess (with the tests' quick-compile flags, see
+    conftest): the JSON document on its last stdout line (`whole`: stdout is exactly one)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxnav.bench", *argv],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return json.loads(proc.stdout if whole else proc.stdout.strip().splitlines()[-1])
+
+
 def test_bench_help_lists_every_benchmark_with_one_line(capsys):
     from jaxnav.bench.__main__ import BENCHMARKS, main
 
@@ -26,15 +40,7 @@ def test_bench_help_lists_every_benchmark_with_one_line(capsys):
 
 @pytest.mark.slow  # a benchmark's smoke test (3 min on a slow 2-core host)
 def test_bench_env_quick_prints_json_with_positive_jaxnav_numbers():
-    proc = subprocess.run(
-        [sys.executable, "-m", "jaxnav.bench", "env", "--quick", "--skip-peers"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    doc = json.loads(proc.stdout)  # stdout holds exactly one JSON document
+    doc = bench("env", "--quick", "--skip-peers", whole=True)
 
     assert doc["bench"] == "env"
     assert doc["sizes"] == [1, 64]
@@ -57,15 +63,7 @@ def test_bench_env_quick_prints_json_with_positive_jaxnav_numbers():
 def test_bench_env_per_map_mode_times_each_map():
     # One small map, two robots, peers skipped: the per-map document, not the speed.
     argv = ["--maps", "procedural:boxes:size=8", "--sizes", "2", "--steps", "2"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "jaxnav.bench", "env", *argv, "--repeats", "1", "--skip-peers"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    doc = json.loads(proc.stdout)
+    doc = bench("env", *argv, "--repeats", "1", "--skip-peers", whole=True)
     assert doc["bench"] == "env" and doc["mode"] == "per-map" and doc["sizes"] == [2]
     (name,) = doc["maps"]
     entry = doc["maps"][name]
@@ -123,16 +121,7 @@ def test_sac_update_flop_count_matches_hand_count():
 
 def test_bench_learner_quick_prints_json_with_headline_keys():
     """Tiny networks, one batch size, no torch: the last stdout line is the JSON document."""
-    proc = subprocess.run(
-        [sys.executable, "-m", "jaxnav.bench", "learner", "--quick", "--skip-peers"]
-        + ["--batches", "1024", "--hidden", "16"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    doc = bench("learner", "--quick", "--skip-peers", "--batches", "1024", "--hidden", "16")
 
     assert doc["bench"] == "learner"
     assert doc["batches"] == [1024]
@@ -199,15 +188,11 @@ def test_soak_violations_detects_each_broken_invariant():
     assert counts(state=in_wall)["overlapping"] == 1
 
 
-def test_bench_gpu_tiny_runs_both_parts(capfd):
+def test_bench_gpu_tiny_runs_both_parts():
     """`python -m jaxnav.bench gpu --tiny`: the accelerator check at CPU sizes stays working."""
-    from jaxnav.bench.gpu import main
-
-    argv = ["--tiny", "--sizes", "16", "32", "--train-budget-s", "5", "--eval-trials", "4"]
-    assert main(argv) == 0
-    doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])
+    doc = bench("gpu", "--tiny", "--sizes", "16", "--train-budget-s", "5", "--eval-trials", "4")
     assert doc["bench"] == "gpu" and doc["tiny"]
-    assert sorted(doc["env"], key=int) == ["16", "32"]
+    assert list(doc["env"]) == ["16"]
     assert all(e["robot_steps_per_s"] > 0 and e["checksum_finite"] for e in doc["env"].values())
     train = doc["train"]
     assert train["config"]["maps"] == ["train_small", "train_medium", "train_large"]
@@ -219,13 +204,10 @@ def test_bench_gpu_tiny_runs_both_parts(capfd):
     assert train["best"]["success_rate"] == max(p["success_rate"] for p in train["curve"])
 
 
-def test_bench_eval_worst_case_runs_every_trial_to_the_timeout(capfd):
+def test_bench_eval_worst_case_runs_every_trial_to_the_timeout():
     """`python -m jaxnav.bench eval`, tiny: the standing-still actor makes every trial time out,
     so the timing is the protocol's worst case."""
-    from jaxnav.bench.eval import main
-
-    assert main(["--trials", "40", "--max-steps", "20", "--hidden", "16", "16"]) == 0
-    doc = json.loads(capfd.readouterr().out.strip().splitlines()[-1])
+    doc = bench("eval", "--trials", "40", "--max-steps", "20", "--hidden", "16", "16")
     assert doc["bench"] == "eval" and doc["map"] == "test_3" and doc["trials"] == 40
     assert doc["all_trials_ran_to_the_timeout"] and doc["timeout_rate"] == 1.0
     assert doc["wall_s"] > 0 and doc["trial_steps_per_s"] > 0

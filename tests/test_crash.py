@@ -223,8 +223,8 @@ def test_corrupt_newest_checkpoint_is_named_and_the_previous_one_used(
     flipped[len(flipped) // 2] ^= 0x04  # one bit
     victim.write_bytes(bytes(flipped))
 
-    assert main([*FLAGS, "--resume", str(run)]) == 0
-    out, err = capsys.readouterr()
+    # In a subprocess, as the reference ran (the tests' subprocesses share XLA flags).
+    out, err = finish(launch(run, "--resume", str(run), log="resume"), run, "resume")
     assert f"skipped unusable checkpoint {run / 'checkpoints' / '60'}" in err
     assert resumed_at(out, run) == 40
     assert_same_as_reference(run, reference)

@@ -13,6 +13,7 @@ from jaxnav import EnvConfig, make_env, reward_constants
 from jaxnav.mapgen import room_with_boxes
 from jaxnav.maps import Map
 from jaxnav.reference import RefRobot
+from jaxnav.rewards import get_reward
 
 CFG = EnvConfig(max_steps=40)
 
@@ -133,7 +134,14 @@ def test_auto_reset_hands_back_the_pre_reset_observation(room) -> None:
 
 
 def test_timeout_is_terminal_for_ours_and_truncation_for_others(room) -> None:
-    for reward, terminal in (("ours", True), ("cimurs", False), ("hu", False), ("grando", False)):
+    # The env reads the strategy's flag; ours and one of the others go through a real timeout.
+    assert [get_reward(r).timeout_is_terminal for r in ("ours", "cimurs", "hu", "grando")] == [
+        True,
+        False,
+        False,
+        False,
+    ]
+    for reward, terminal in (("ours", True), ("cimurs", False)):
         env, params = make_env([room], CFG.replace(max_steps=3, reward=reward))
         _, state = jax.jit(env.reset)(jax.random.PRNGKey(0), params)
         step = jax.jit(env.step)

@@ -99,6 +99,8 @@ def test_every_field_added_since_format_1_is_in_the_table() -> None:
     )
     for entry in folder.ADDED_FIELDS:
         for preset in PRESETS:
+            if entry.path == "run" and preset not in folder.PRESETS_BEFORE_RUN_SECTION:
+                continue  # a preset added later always wrote a run section
             doc = {"preset": preset}
             assert entry.old_value(doc) == folder.current_default(entry.path, doc), (
                 f"{entry.path}: this jaxnav's default changed the run of preset {preset}'s old "
@@ -138,7 +140,7 @@ def test_a_complete_document_reads_back_its_configs(tmp_path: Path) -> None:
 
 
 def test_a_folder_from_before_the_run_section_gets_its_presets_run_options(tmp_path: Path) -> None:
-    for preset in PRESETS:
+    for preset in folder.PRESETS_BEFORE_RUN_SECTION:
         run = write_doc(tmp_path / preset, preset=preset, drop=("run", "fidelity"))
         saved = read_config(run)
         assert saved.run == PRESETS[preset].run.replace(out=str(run))

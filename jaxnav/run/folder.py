@@ -141,6 +141,9 @@ _RUN_OPTIONS_BEFORE_RUN_SECTION = {
 }
 """Per preset, the host-loop settings train.py used (unless flags changed them) before config.json
 recorded a `run` section; `out` is left out (the folder itself)."""
+PRESETS_BEFORE_RUN_SECTION = tuple(_RUN_OPTIONS_BEFORE_RUN_SECTION)
+"""The presets that existed before config.json recorded a `run` section; folders of a preset
+added later (`transfer`) always have one."""
 
 
 def _run_options_before_run_section(doc: dict) -> dict | None:
