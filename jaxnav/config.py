@@ -567,20 +567,23 @@ GLOBAL_MAPS = EnvConfig(map_schedule="global")
 """The env of the presets that train on several maps: the paper's schedule, a new map after
 every `map_switch_episodes` (500) episodes counted over the whole batch of robots."""
 
+_DEFAULT_TRAIN = TrainConfig(
+    agent=AgentConfig(hidden=(256, 256), batch_size=256),
+    env=GLOBAL_MAPS,
+    maps=TRAIN_MAPS,
+    num_envs=32,
+    updates_per_iter=2,
+    buffer_size=1_000_000,
+    warmup_steps=10_000,
+    total_steps=640_000,
+    delayed_reward=True,
+    delayed_horizon=3,
+)
+"""The default preset's training program (the transfer preset changes its maps)."""
+
 PRESETS: dict[str, Preset] = {
     "default": Preset(
-        TrainConfig(
-            agent=AgentConfig(hidden=(256, 256), batch_size=256),
-            env=GLOBAL_MAPS,
-            maps=TRAIN_MAPS,
-            num_envs=32,
-            updates_per_iter=2,
-            buffer_size=1_000_000,
-            warmup_steps=10_000,
-            total_steps=640_000,
-            delayed_reward=True,
-            delayed_horizon=3,
-        ),
+        _DEFAULT_TRAIN,
         RunConfig(),
         "a laptop CPU: 2x256 networks (faster per update on a CPU than the paper's 3x512), 32 "
         "robots, two updates per iteration, terminal rewards spread over the last 3 "
@@ -588,17 +591,9 @@ PRESETS: dict[str, Preset] = {
         "batch's episodes)",
     ),
     "transfer": Preset(
-        TrainConfig(
-            agent=AgentConfig(hidden=(256, 256), batch_size=256),
+        _DEFAULT_TRAIN.replace(
             env=EnvConfig(map_schedule="per-robot", map_switch_episodes=5),
             maps=TRAIN_MAPS + TRANSFER_MAPS,
-            num_envs=32,
-            updates_per_iter=2,
-            buffer_size=1_000_000,
-            warmup_steps=10_000,
-            total_steps=640_000,
-            delayed_reward=True,
-            delayed_horizon=3,
         ),
         RunConfig(),
         "the default's learner and budget on 11 maps at once: the three training maps and "
