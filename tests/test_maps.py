@@ -586,8 +586,9 @@ def test_every_preset_finds_its_maps_from_any_folder(
 
     monkeypatch.chdir(REPO if folder == "repository" else tmp_path)
     for name, preset in PRESETS.items():
-        maps = mapgen.load_maps(preset.train.maps)
-        assert [m.name for m in maps] == [Path(s).stem for s in preset.train.maps], name
+        files = [s for s in preset.train.maps if not mapgen.is_procedural(s)]  # generated: no file
+        maps = mapgen.load_maps(files)
+        assert [m.name for m in maps] == [Path(s).stem for s in files], name
         assert all(Path(m.source).parent == bundled_maps_dir() for m in maps)
     if folder == "repository":  # the older path form keeps working where the file is
         assert mapgen.load_maps(["maps/test_1.yaml"])[0].name == "test_1"
