@@ -23,8 +23,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import ndimage
 
-from jaxnav.layout import RADII, _cells
-from jaxnav.maps import map_from_array, square_clearance
+from jaxnav.layout import RADII, _cells, check_connected
+from jaxnav.maps import Map, map_from_array, square_clearance
 
 MIN_CLEAR_M = 0.9
 """Metres of free space kept around every placed blob and table (wider than both robots)."""
@@ -139,3 +139,16 @@ def fill_pockets(occ: np.ndarray, res: float, radii: Sequence[float] = RADII) ->
             break
         occ |= pockets
     return occ
+
+
+def slam_map(
+    occ: np.ndarray, res: float, rng: np.random.Generator, tables: int, blobs: int, name: str
+) -> Map:
+    """The Map `name` of a walled layout `occ` [H, W] with `slam_artefacts` drawn from `rng`, its
+    pockets filled, the origin moved so the walled area keeps its coordinates; raises unless
+    its free space is one region for both robot radii."""
+    occupied, band = slam_artefacts(occ, res, rng, tables, blobs)
+    origin = (round(-band * res, 6),) * 2
+    m = map_from_array(fill_pockets(occupied, res), res, origin, name=name)
+    check_connected(m)
+    return m

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from jaxnav.artefacts import fill_pockets, slam_artefacts
-from jaxnav.layout import PROCEDURAL_KINDS, Layout, check_connected
-from jaxnav.maps import Map, map_from_array
+from jaxnav.artefacts import fill_pockets, slam_artefacts, slam_map
+from jaxnav.layout import PROCEDURAL_KINDS, Layout
+from jaxnav.maps import Map
 
 __all__ = ["NAMES", "SUITE", "SuiteMap", "fill_pockets", "slam_artefacts", "suite_maps"]
 
@@ -78,12 +78,7 @@ def suite_map(spec: SuiteMap) -> Map:
     rng = np.random.default_rng([STREAM, index, spec.seed])
     lay = Layout(spec.size_m[0], spec.size_m[1], spec.resolution)
     LAYOUTS[spec.kind](lay, rng)
-    occupied, band = slam_artefacts(lay.occ, spec.resolution, rng, spec.tables, spec.blobs)
-    occupied = fill_pockets(occupied, spec.resolution)
-    origin = (round(-band * spec.resolution, 6),) * 2
-    m = map_from_array(occupied, spec.resolution, origin, name=spec.name)
-    check_connected(m)
-    return m
+    return slam_map(lay.occ, spec.resolution, rng, spec.tables, spec.blobs, spec.name)
 
 
 def suite_maps(names: Sequence[str] | None = None) -> list[Map]:

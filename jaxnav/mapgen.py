@@ -380,12 +380,7 @@ def procedural(
     if not slam:
         return lay.to_map(f"{kind}_s{seed}")
     tables, blobs = artefacts.artefact_counts(width_m, height_m)
-    occupied, band = artefacts.slam_artefacts(lay.occ, resolution, rng, tables, blobs)
-    occupied = artefacts.fill_pockets(occupied, resolution)
-    origin = (round(-band * resolution, 6),) * 2
-    m = map_from_array(occupied, resolution, origin, name=f"{kind}_slam_s{seed}")
-    check_connected(m)
-    return m
+    return artefacts.slam_map(lay.occ, resolution, rng, tables, blobs, f"{kind}_slam_s{seed}")
 
 
 def parse_procedural(spec: str) -> list[Map]:

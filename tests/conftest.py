@@ -54,8 +54,7 @@ def pytest_configure(config) -> None:
     controller = not hasattr(config, "workerinput") and config.option.dist != "no"
     if controller or os.environ.get("JAXNAV_TEST_SUBPROCESS_FLAGS") == "default":
         return
-    from jaxnav.experiments.runner import FAST_COMPILE_FLAGS
+    from jaxnav.experiments.runner import with_fast_compile_flags
 
     jax.devices()  # the backend reads $XLA_FLAGS once, here: in-process tests keep the defaults
-    have = os.environ.get("XLA_FLAGS", "").split()
-    os.environ["XLA_FLAGS"] = " ".join([*have, *(f for f in FAST_COMPILE_FLAGS if f not in have)])
+    os.environ["XLA_FLAGS"] = with_fast_compile_flags(os.environ.get("XLA_FLAGS", ""))

@@ -32,8 +32,7 @@ def fast_env() -> dict[str, str]:
     """Environment of a tiny subprocess: low XLA optimisation (and, from conftest, the tests'
     compilation cache)."""
     env = dict(os.environ)
-    have = env.get("XLA_FLAGS", "").split()
-    env["XLA_FLAGS"] = " ".join([*have, *(f for f in runner.FAST_COMPILE_FLAGS if f not in have)])
+    env["XLA_FLAGS"] = runner.with_fast_compile_flags(env.get("XLA_FLAGS", ""))
     return env
 
 

@@ -41,12 +41,17 @@ recur), so tiny-scale numbers are smoke checks, never results. The tests' subpro
 with them (tests/conftest.py)."""
 
 
+def with_fast_compile_flags(xla_flags: str) -> str:
+    """An $XLA_FLAGS value: `xla_flags` with the FAST_COMPILE_FLAGS it lacks appended."""
+    have = xla_flags.split()
+    return " ".join([*have, *(f for f in FAST_COMPILE_FLAGS if f not in have)])
+
+
 def use_fast_compile() -> bool:
     """Add FAST_COMPILE_FLAGS to $XLA_FLAGS unless a JAX backend has already started (then the
     flags could no longer apply); returns whether they are in effect."""
-    have = os.environ.get("XLA_FLAGS", "").split()
-    missing = [f for f in FAST_COMPILE_FLAGS if f not in have]
-    if not missing:
+    have = os.environ.get("XLA_FLAGS", "")
+    if with_fast_compile_flags(have) == " ".join(have.split()):
         return True
     try:
         from jax._src import xla_bridge
@@ -56,7 +61,7 @@ def use_fast_compile() -> bool:
         started = True  # cannot tell: leave XLA alone
     if started:
         return False
-    os.environ["XLA_FLAGS"] = " ".join([*have, *missing])
+    os.environ["XLA_FLAGS"] = with_fast_compile_flags(have)
     return True
 
 
