@@ -231,6 +231,54 @@ def plot_learning_curve(
     return _finish(fig, path)
 
 
+def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200):
+    """Mean and min-max band over seeds of curves [(x, values)] (x increasing: episodes,
+    seconds), on a grid of `points` x values where every curve has data (their common range):
+    (grid, mean, low, high), each [points]; None when fewer than two curves overlap."""
+    curves = [(x, y) for x, y in curves if len(x)]
+    if len(curves) < 2:
+        return None
+    start = max(float(x[0]) for x, _ in curves)
+    stop = min(float(x[-1]) for x, _ in curves)
+    if stop <= start:
+        return None
+    grid = np.linspace(start, stop, points)
+    ys = np.stack([np.interp(grid, x, y) for x, y in curves])
+    return grid, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0)
+
+
+def plot_success_against_time(
+    curves: Mapping[str, Sequence[tuple[Sequence[float], Sequence[float]]]],
+    path: str | Path,
+    title: str = "",
+) -> Path:
+    """Success rate against training minutes, one colour per label: `curves[label]` holds one
+    (seconds, success rates) curve per seed, drawn as their mean with the min-max band
+    (`seed_band`) when two or more overlap, else as lines with markers. Saved as a PNG."""
+    fig = _new_figure((6.4, 4.0))
+    ax = fig.add_subplot()
+    for i, (label, runs) in enumerate(curves.items()):
+        color = f"C{i}"
+        runs = [(np.asarray(x, float) / 60.0, np.asarray(y, float)) for x, y in runs]
+        band = seed_band(runs)
+        if band is None:
+            for j, (x, y) in enumerate(runs):
+                ax.plot(x, y, "o-", color=color, ms=3, label=label if j == 0 else None)
+        else:
+            grid, mean, low, high = band
+            ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
+            ax.plot(grid, mean, color=color, label=f"{label} ({len(runs)} seeds)")
+    ax.set_xlabel("training wall-clock (minutes; compile included, evaluations excluded)")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
 def plot_scan(
     ax: Axes,
     pose: Sequence[float],

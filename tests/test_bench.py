@@ -1,4 +1,5 @@
-"""Smoke tests of `python -m jaxnav.bench` (the dispatcher; env, learner, soak, gpu, eval): one
+"""Smoke tests of `python -m jaxnav.bench` (the dispatcher; env, learner, soak, gpu, eval,
+parallelism): one
 JSON document on stdout with the expected fields and sane values (no timing thresholds: the
 machine may be shared). `scaling` is tested in test_distributed.py."""
 
@@ -31,7 +32,7 @@ def test_bench_help_lists_every_benchmark_with_one_line(capsys):
 
     assert main(["--help"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    names = {"env", "learner", "eval", "gpu", "parts", "scaling", "seeds", "soak"}
+    names = {"env", "learner", "eval", "gpu", "parallelism", "parts", "scaling", "seeds", "soak"}
     assert set(BENCHMARKS) == names
     listed = [line.split()[0] for line in lines if line.startswith("  ")]
     assert sorted(listed) == sorted(names)
@@ -216,3 +217,44 @@ def test_bench_eval_worst_case_runs_every_trial_to_the_timeout():
     assert [r["trials_per_call"] for r in doc["runs"]] == [20, 40]
     assert doc["runs"][0]["timeout_rate"] == doc["runs"][1]["timeout_rate"] == 1.0
     assert doc["speedup_auto_chunks_vs_all_at_once"] > 0
+
+
+def test_parallelism_keeps_the_presets_replay_ratio_and_resumes_by_file(tmp_path, monkeypatch):
+    """`bench parallelism`: the learner rule reproduces the default and gpu presets, each (N,
+    seed) trains once (a second call reads its file), and the figure draws what exists. The
+    training itself (`gpu.time_to_target`) is exercised by `bench gpu --tiny`."""
+    from jaxnav.bench import parallelism as par
+    from jaxnav.config import PRESETS
+
+    for preset in ("default", "gpu"):
+        cfg = PRESETS[preset].train
+        rule = par.learner_for(cfg.num_envs)
+        assert rule == (cfg.agent.batch_size, cfg.updates_per_iter), preset
+    assert par.learner_for(4096) == (4096, 16) and par.learner_for(8) == (256, 1)
+    cfg = par.train_config(4096, seed=2)
+    assert cfg.num_envs == 4096 and cfg.seed == 2 and not cfg.total_steps
+    assert cfg.buffer_size >= 64 * 4096 and cfg.agent.hidden == (256, 256)
+
+    trained = []
+
+    def fake(cfg, s, target):
+        trained.append((cfg.num_envs, cfg.seed))
+        curve = [
+            {"train_wall_s": 60.0 * k, "success_rate": min(1.0, k * cfg.num_envs / 400)}
+            for k in range(1, 4)
+        ]
+        config = {"num_envs": cfg.num_envs, "updates_per_iter": cfg.updates_per_iter}
+        config["batch_size"] = cfg.agent.batch_size
+        return {"seed": cfg.seed, "config": config, "curve": curve}
+
+    monkeypatch.setattr(par, "time_to_target", fake)
+    argv = ["--robots", "32", "256", "--seeds", "0", "1", "--out", str(tmp_path)]
+    doc = par.run(par.build_parser().parse_args(argv))
+    assert sorted(trained) == [(32, 0), (32, 1), (256, 0), (256, 1)]
+    assert len(doc["runs"]) == 4 and (tmp_path / "default-n256-seed1.json").is_file()
+    png = (tmp_path / "parallelism.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    trained.clear()
+    doc = par.run(par.build_parser().parse_args([*argv, "--seeds", "0", "1", "2"]))
+    assert sorted(trained) == [(32, 2), (256, 2)]  # the finished runs were read back
+    assert len(doc["runs"]) == 6

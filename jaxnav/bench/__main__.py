@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
-from jaxnav.bench import env, gpu, learner, parts, scaling, seeds, soak
+from jaxnav.bench import env, gpu, learner, parallelism, parts, scaling, seeds, soak
 from jaxnav.bench import eval as eval_bench
 
 BENCHMARKS: dict[str, Callable[[list[str]], int]] = {
@@ -13,6 +13,7 @@ BENCHMARKS: dict[str, Callable[[list[str]], int]] = {
     "learner": learner.main,
     "eval": eval_bench.main,
     "gpu": gpu.main,
+    "parallelism": parallelism.main,
     "parts": parts.main,
     "scaling": scaling.main,
     "seeds": seeds.main,

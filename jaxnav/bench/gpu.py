@@ -117,10 +117,13 @@ def train_config(preset: str, seed: int) -> TrainConfig:
     return PRESETS[preset].train.replace(maps=TRAIN_MAPS, seed=seed)
 
 
-def time_to_target(s: dict, target: float, seed: int) -> dict:
-    """Part 2: train from scratch, evaluate on test_1 every so often, stop at the target."""
+def time_to_target(cfg: TrainConfig, s: dict, target: float) -> dict:
+    """Part 2: train `cfg` from scratch, evaluate on test_1 every `s["eval_every_s"]` seconds of
+    training (`s["eval_trials"]` trials, `s["eval_max_steps"]`-step timeout), stop at the
+    `target` success rate or after `s["train_budget_s"]` seconds (the check runs between
+    chunks of at most 100 iterations)."""
     t0 = time.perf_counter()
-    cfg = train_config(s["preset"], seed)
+    seed = cfg.seed
     trainer = make_train(cfg)
     eval_cfg = cfg.env.replace(max_steps=s["eval_max_steps"])
     evaluator = Evaluator(
@@ -148,8 +151,10 @@ def time_to_target(s: dict, target: float, seed: int) -> dict:
         t_eval = time.perf_counter()
         record = evaluator(to_local(runner.agent.actor_params))[EVAL_MAP]
         eval_s += time.perf_counter() - t_eval
+        wall = time.perf_counter() - t0
         point = {
-            "wall_s": time.perf_counter() - t0,
+            "wall_s": wall,
+            "train_wall_s": wall - eval_s,  # compiles included, evaluations excluded
             "env_steps": int(runner.env_steps),
             "success_rate": float(record["success_rate"]),
             "collision_rate": float(record["collision_rate"]),
@@ -165,13 +170,14 @@ def time_to_target(s: dict, target: float, seed: int) -> dict:
     steps = int(runner.env_steps)
     losses_finite = all(bool(np.isfinite(np.asarray(v)).all()) for v in metrics.values())
     return {
-        "preset": s["preset"],
+        "preset": s.get("preset"),
+        "seed": seed,
         "config": {
             "num_envs": cfg.num_envs,
             "updates_per_iter": cfg.updates_per_iter,
             "batch_size": cfg.agent.batch_size,
             "hidden": list(cfg.agent.hidden),
-            "maps": [Path(m).stem for m in TRAIN_MAPS],
+            "maps": [Path(m).stem for m in cfg.maps],
             "eval_map": EVAL_MAP,
             "eval_trials": s["eval_trials"],
             "eval_max_steps": s["eval_max_steps"],
@@ -199,7 +205,7 @@ def run(args: argparse.Namespace) -> dict:
     env = env_throughput(s["sizes"], s["repeats"])
     env_s = time.perf_counter() - t0
     log(f"gpu: part 2, preset {s['preset']} until {args.target:.0%} on {EVAL_MAP}")
-    train = time_to_target(s, args.target, args.seed)
+    train = time_to_target(train_config(s["preset"], args.seed), s, args.target)
     return {
         "bench": "gpu",
         "tiny": bool(args.tiny),

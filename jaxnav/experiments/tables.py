@@ -31,6 +31,7 @@ from jaxnav.experiments.protocol import (
     combos,
 )
 from jaxnav.fileio import write_json_atomic, write_text_atomic
+from jaxnav.viz import seed_band
 
 # --------------------------------------------------------------------------- results
 
@@ -337,22 +338,6 @@ def return_curve(metrics_csv: Path, window: int) -> tuple[np.ndarray, np.ndarray
     lo = np.minimum(lo, np.arange(len(ep)))  # at least the row itself
     idx = np.arange(1, len(ep) + 1)
     return ep, (csum[idx] - csum[lo]) / (ccount[idx] - ccount[lo])
-
-
-def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200):
-    """Mean and min-max band over seeds of return curves [(episodes, values)], on a grid of
-    `points` episode counts where every curve has data (their common range): (grid, mean, low,
-    high), each [points]; None when fewer than two curves overlap."""
-    curves = [(x, y) for x, y in curves if len(x)]
-    if len(curves) < 2:
-        return None
-    start = max(float(x[0]) for x, _ in curves)
-    stop = min(float(x[-1]) for x, _ in curves)
-    if stop <= start:
-        return None
-    grid = np.linspace(start, stop, points)
-    ys = np.stack([np.interp(grid, x, y) for x, y in curves])
-    return grid, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0)
 
 
 def plot_reward_curves(
