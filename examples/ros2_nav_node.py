@@ -7,15 +7,16 @@ trained beam layout, the goal in the robot frame, the arrival stop, the scanner 
 controller's. Until a scan, an odometry message and a goal have arrived it publishes zero.
 
 Needs ROS 2 (rclpy, sensor_msgs, nav_msgs, geometry_msgs) and NumPy; no JAX. Copy
-`jaxnav/__init__.py`, `jaxnav/config.py`, `jaxnav/policy_numpy.py` and `jaxnav/deploy.py` (or
-install jaxnav) onto the robot, then:
+`jaxnav/__init__.py`, `jaxnav/config.py`, `jaxnav/policy_numpy.py`, `jaxnav/policies/` and
+`jaxnav/deploy.py` (or install jaxnav) onto the robot, then:
 
     python3 examples/ros2_nav_node.py --ros-args -p actor:=/path/actor.npz \
         -p goal_x:=3.0 -p goal_y:=1.5          # or publish a PoseStamped on /goal_pose
 
-Parameters: `actor` (path), `goal_x`, `goal_y` (metres, odometry frame; NaN = wait for a goal
-message), `scan_topic` (/scan), `odom_topic` (/odom), `goal_topic` (/goal_pose, a
-geometry_msgs/PoseStamped in the odometry frame), `cmd_topic` (/cmd_vel). The laser must sit at
+Parameters: `actor` (a path, or `default` for the policy shipped with jaxnav), `goal_x`,
+`goal_y` (metres, odometry frame; NaN = wait for a goal message), `scan_topic` (/scan),
+`odom_topic` (/odom), `goal_topic` (/goal_pose, a geometry_msgs/PoseStamped in the odometry
+frame), `cmd_topic` (/cmd_vel). The laser must sit at
 the robot's centre facing forward (or its scan be transformed so first).
 """
 

@@ -770,7 +770,8 @@ class EvalConfig:
     checkpoint: int | None = None
     """Checkpoint step of --run to evaluate (default: the newest one)."""
     actor: str | None = None
-    """Exported actor.npz (NumpyPolicy format) to evaluate instead of a run; needs --map."""
+    """Exported actor.npz (NumpyPolicy format) to evaluate instead of a run, or the name of a
+    shipped policy (`default`); needs --map."""
     map: tuple[str, ...] = ()
     """Map YAML (ROS map_server) or procedural spec to evaluate on; repeat the flag for several
     maps (default with --run: the run's training maps)."""

@@ -2,8 +2,9 @@
 
 `Controller` turns a LaserScan-like scan, the robot's odometry pose and velocity and a goal into a
 velocity command (v m/s, omega rad/s) for one control period. It imports nothing but NumPy, the
-standard library, `jaxnav.config` and `jaxnav.policy_numpy` (no JAX), so it runs on the robot:
-copy `jaxnav/__init__.py`, `jaxnav/config.py`, `jaxnav/policy_numpy.py` and this file.
+standard library, `jaxnav.config`, `jaxnav.policies` and `jaxnav.policy_numpy` (no JAX), so it
+runs on the robot: copy `jaxnav/__init__.py`, `jaxnav/config.py`, `jaxnav/policies/`,
+`jaxnav/policy_numpy.py` and this file.
 `examples/ros2_nav_node.py` wraps it in a ROS 2 node.
 
 `python -m jaxnav.deploy replay BAG --actor actor.npz --goal X Y --out commands.csv` replays a
@@ -166,8 +167,9 @@ class Controller:
     def load(
         cls, path: str | Path, *, goal_radius_m: float | None = None, nan_range: float = 0.0
     ) -> Controller:
-        """A controller for the `actor.npz` at `path` (PolicyFileError naming file and key if it
-        cannot be used); `goal_radius_m` (metres) overrides the trained arrival radius."""
+        """A controller for the `actor.npz` at `path`, or for a shipped policy's name such as
+        "default" (PolicyFileError naming file and key if it cannot be used); `goal_radius_m`
+        (metres) overrides the trained arrival radius."""
         return cls(NumpyPolicy.load(path), goal_radius_m=goal_radius_m, nan_range=nan_range)
 
     # ------------------------------------------------------------------ what was trained
@@ -498,7 +500,9 @@ def _parser() -> argparse.ArgumentParser:
         ),
     )
     rp.add_argument("bag", metavar="BAG", help="ROS 1 .bag file or ROS 2 bag folder")
-    rp.add_argument("--actor", required=True, metavar="PATH", help="exported actor.npz")
+    rp.add_argument(
+        "--actor", required=True, metavar="PATH", help="exported actor.npz, or 'default'"
+    )
     rp.add_argument(
         "--goal",
         required=True,

@@ -1,10 +1,11 @@
 """NumPy-only deterministic actor loaded from `actor.npz` (for robots without JAX).
 
-This module imports nothing but NumPy, the standard library and `jaxnav.config` (which imports no
-JAX either; the simulator's defaults below are its `EnvConfig` field defaults), so it runs on a
-robot without JAX: copy `jaxnav/__init__.py` (its imports are lazy), `jaxnav/config.py` and this
-file. `jaxnav.export.export_actor` writes the file; this module owns its format (the key names and
-`FORMAT_VERSION`).
+This module imports nothing but NumPy, the standard library, `jaxnav.config` (which imports no
+JAX either; the simulator's defaults below are its `EnvConfig` field defaults) and
+`jaxnav.policies` (the shipped actors), so it runs on a robot without JAX: copy
+`jaxnav/__init__.py` (its imports are lazy), `jaxnav/config.py`, `jaxnav/policies/` and this
+file. `jaxnav.export.export_actor` writes the file; this module owns its format (the key names
+and `FORMAT_VERSION`).
 
 File format (`np.savez`, plain arrays only, read with `allow_pickle=False`):
 - `layer{i}_kernel` [in, out] float32 and `layer{i}_bias` [out] float32: the dense ReLU layers
@@ -35,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxnav import policies
 from jaxnav.config import ALGOS, EnvConfig
 
 FORMAT_VERSION = 1
@@ -273,7 +275,8 @@ def observation_from_scan(
 def _read_archive(path: Path, max_bytes: int) -> dict[str, np.ndarray]:
     """Every member of the npz as a plain array, or PolicyFileError."""
     if not path.exists():
-        raise PolicyFileError(path, None, "an existing actor.npz file", "no such file")
+        expected = f"an existing actor.npz file or a shipped policy name {policies.names()}"
+        raise PolicyFileError(path, None, expected, "no such file")
     if not path.is_file():
         raise PolicyFileError(path, None, "a regular file", "a directory or special file")
     try:
@@ -399,8 +402,10 @@ class NumpyPolicy:
         `METADATA_KEYS` and every layer present with the right dtype and shape, kernels chaining
         from `obs_dim` through `hidden` to 2 outputs, no unexpected layers, finite weights and
         metadata, consistent beam layout and action bounds, and `weights_checksum` matching.
+        `path` may also name a shipped policy (`jaxnav.policies`, e.g. "default") when no file
+        of that name exists.
         """
-        path = Path(path)
+        path = policies.resolve(path)
         rd = _Reader(path, _read_archive(path, max_bytes))
         version = rd.scalar("format_version", "int")
         if version != FORMAT_VERSION:

@@ -246,9 +246,11 @@ def test_policy_numpy_runs_without_jax(exported, tmp_path) -> None:
         spec.loader.exec_module(mod)
         policy = mod.NumpyPolicy.load({str(path)!r})
         np.save({str(tmp_path / "act.npy")!r}, policy(np.load({str(tmp_path / "obs.npy")!r})))
+        shipped = mod.NumpyPolicy.load("default")  # the actor shipped with the package
+        assert shipped(np.zeros(shipped.obs_dim)).shape == (2,)
         assert not [m for m in sys.modules if m.split(".")[0] in BLOCKED], "jax was imported"
         ours = sorted(m for m in sys.modules if m.split(".")[0] == "jaxnav")
-        assert ours == ["jaxnav", "jaxnav.config"], ours  # the defaults only, no simulator
+        assert ours == ["jaxnav", "jaxnav.config", "jaxnav.policies"], ours  # no simulator
         """
     )
     subprocess.run([sys.executable, "-c", script], check=True, timeout=120)

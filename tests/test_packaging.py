@@ -130,14 +130,16 @@ def test_installed_wheel_trains_from_an_empty_folder_on_its_own_maps(built) -> N
     log = top / "opened.txt"
     env = clean_env(JAXNAV_TEST_OPEN_LOG=str(log))
     probe = (
-        "import json, jaxnav, jaxnav.mapgen as g, jaxnav.evaluation as e\n"
+        "import json, jaxnav, jaxnav.mapgen as g, jaxnav.evaluation as e, jaxnav.policies as p\n"
         "m = g.load_maps(['test_1'])[0]\n"
-        "print(json.dumps([jaxnav.__file__, str(g.MAPS_DIR), m.source, str(e.pairs_path(m))]))"
+        "print(json.dumps([jaxnav.__file__, str(g.MAPS_DIR), m.source, str(e.pairs_path(m)),"
+        " str(jaxnav.NumpyPolicy.load('default').path), p.card('default')['name']]))"
     )
     probed = run([str(python), "-c", probe], cwd=empty, env=env).stdout
-    package, maps_dir, test_1, pairs = json.loads(probed)
+    package, maps_dir, test_1, pairs, shipped, card_name = json.loads(probed)
     installed = site / "jaxnav"
     assert Path(package) == installed / "__init__.py"
+    assert Path(shipped) == installed / "policies" / "default.npz" and card_name == "default"
     assert Path(maps_dir) == installed / "_maps"
     assert Path(test_1) == installed / "_maps" / "test_1.yaml"  # `eval.py --map test_1`
     assert Path(pairs).is_file() and Path(pairs).parent == installed / "_maps"

@@ -1,8 +1,9 @@
-"""`python -m jaxnav.experiments paper ...`: the command line of the paper sweep."""
+"""`python -m jaxnav.experiments paper | generalisation | ship`: the experiments' command line."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import textwrap
 from pathlib import Path
@@ -102,7 +103,40 @@ def _parser() -> argparse.ArgumentParser:
         "--out", default=None,
         help="output JSON (RUN/eval_heldout.json; with --actor, eval_heldout.json beside it)",
     )  # fmt: skip
+    ship = sub.add_parser(
+        "ship",
+        help="copy a run's actor into jaxnav/policies/NAME.npz with its card NAME.json",
+        description="Ship a trained policy with the package: copies RUN/actor.npz to "
+        "jaxnav/policies/NAME.npz and writes its card NAME.json (preset, seed, commit, the "
+        "run's final evaluation and every --eval document's maps, each checked to evaluate "
+        "this actor). Then `eval.py --actor NAME`, NumpyPolicy.load(NAME) and jaxnav.deploy "
+        "find it by name.",
+    )
+    ship.add_argument("--run", required=True, help="train.py run folder (actor.npz, summary)")
+    ship.add_argument("--name", default="default", help="shipped name (default)")
+    ship.add_argument(
+        "--eval", nargs="*", default=[], metavar="JSON",
+        help="eval.py / generalisation documents of this actor to put on the card",
+    )  # fmt: skip
+    ship.add_argument(
+        "--out", default=None, help="folder to write to (the installed jaxnav/policies)"
+    )
     return p
+
+
+def ship_command(args: argparse.Namespace) -> int:
+    """`python -m jaxnav.experiments ship`: the actor and its card into jaxnav/policies."""
+    from jaxnav.experiments.ship import ShipError, card_table, ship
+    from jaxnav.policy_numpy import PolicyFileError
+
+    try:
+        path = ship(args.run, args.name, args.eval, args.out)
+    except (ShipError, PolicyFileError) as err:
+        print(f"experiments: error: {err}", file=sys.stderr)
+        return 2
+    print(card_table(json.loads(path.read_text())))
+    print(f"experiments: wrote {path} and {path.with_suffix('.npz')}", file=sys.stderr)
+    return 0
 
 
 def generalisation(args: argparse.Namespace) -> int:
@@ -141,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "generalisation":
         return generalisation(args)
+    if args.command == "ship":
+        return ship_command(args)
     from jaxnav.rewards import available_rewards
 
     unknown = [r for r in args.rewards if r not in available_rewards()]

@@ -17,6 +17,7 @@ import contextlib
 import dataclasses
 import datetime as _dt
 import json
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from jaxnav.config import ConfigError, EvalConfig
 from jaxnav.export import exported_env_config, layers_params, layers_policy
 from jaxnav.fileio import write_json_atomic
 from jaxnav.run.folder import jaxnav_version, provenance, read_config
+from jaxnav.run.logs import MapProgress
 
 GIF_FRAMES = 60
 """Most frames in the `render` GIF."""
@@ -185,11 +187,11 @@ def _plan_actor(cfg: EvalConfig) -> Plan:
     from jaxnav.config import fidelity_config
     from jaxnav.policy_numpy import NumpyPolicy, PolicyFileError
 
-    path = Path(cfg.actor)
-    try:
-        policy = NumpyPolicy.load(path)
+    try:  # a file, or the name of a shipped policy (jaxnav.policies)
+        policy = NumpyPolicy.load(cfg.actor)
     except PolicyFileError as err:
         raise ConfigError(f"--actor: {err}") from err
+    path = policy.path
     spec = policy.spec
     try:
         base = exported_env_config(policy, cfg.max_steps)
@@ -336,8 +338,13 @@ def trajectory_frames(m, xy: np.ndarray, goal, outcome: str, cfg, title: str) ->
     return frames
 
 
-def evaluate(p: Plan) -> dict:
-    """Run the protocol for a checked plan; returns the output document (also written)."""
+def _to_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def evaluate(p: Plan, say: Callable[[str], None] = _to_stderr) -> dict:
+    """Run the protocol for a checked plan; returns the output document (also written). Each
+    map's start and end is reported through `say` (stderr by default)."""
     from jaxnav.evaluation import Evaluator
 
     start = time.time()
@@ -363,6 +370,7 @@ def evaluate(p: Plan) -> dict:
         )
     except ValueError as err:  # pairs that do not fit the map or the robot
         raise ConfigError(str(err)) from err
+    evaluator.stems = MapProgress(evaluator.stems, "eval", p.cfg.trials, say)
     records = evaluator(layers_params(layers))
     paths = {stem: rec.pop("paths") for stem, rec in records.items() if "paths" in rec}
     doc = {
