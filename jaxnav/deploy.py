@@ -2,9 +2,9 @@
 
 `Controller` turns a LaserScan-like scan, the robot's odometry pose and velocity and a goal into a
 velocity command (v m/s, omega rad/s) for one control period. It imports nothing but NumPy, the
-standard library, `jaxnav.config`, `jaxnav.policies` and `jaxnav.policy_numpy` (no JAX), so it
-runs on the robot: copy `jaxnav/__init__.py`, `jaxnav/config.py`, `jaxnav/policies/`,
-`jaxnav/policy_numpy.py` and this file.
+standard library, `jaxnav.config` and `jaxnav.policy_numpy` (no JAX), so it runs on the robot:
+copy `jaxnav/__init__.py`, `jaxnav/config.py`, `jaxnav/policy_numpy.py` and this file (and
+`jaxnav/policies/` to load the shipped actor by name, e.g. "default").
 `examples/ros2_nav_node.py` wraps it in a ROS 2 node.
 
 `python -m jaxnav.deploy replay BAG --actor actor.npz --goal X Y --out commands.csv` replays a

@@ -1,11 +1,11 @@
 """NumPy-only deterministic actor loaded from `actor.npz` (for robots without JAX).
 
-This module imports nothing but NumPy, the standard library, `jaxnav.config` (which imports no
-JAX either; the simulator's defaults below are its `EnvConfig` field defaults) and
-`jaxnav.policies` (the shipped actors), so it runs on a robot without JAX: copy
-`jaxnav/__init__.py` (its imports are lazy), `jaxnav/config.py`, `jaxnav/policies/` and this
-file. `jaxnav.export.export_actor` writes the file; this module owns its format (the key names
-and `FORMAT_VERSION`).
+This module imports nothing but NumPy, the standard library and `jaxnav.config` (which imports no
+JAX either; the simulator's defaults below are its `EnvConfig` field defaults), so it runs on a
+robot without JAX: copy `jaxnav/__init__.py` (its imports are lazy), `jaxnav/config.py` and this
+file, and `jaxnav/policies/` for the shipped actors (standard library only; loaded when a name
+such as "default" is given instead of a file). `jaxnav.export.export_actor` writes the file;
+this module owns its format (the key names and `FORMAT_VERSION`).
 
 File format (`np.savez`, plain arrays only, read with `allow_pickle=False`):
 - `layer{i}_kernel` [in, out] float32 and `layer{i}_bias` [out] float32: the dense ReLU layers
@@ -36,7 +36,6 @@ from typing import Any
 
 import numpy as np
 
-from jaxnav import policies
 from jaxnav.config import ALGOS, EnvConfig
 
 FORMAT_VERSION = 1
@@ -272,11 +271,29 @@ def observation_from_scan(
 # ---------------------------------------------------------------------------- loading
 
 
+def _shipped():
+    """`jaxnav.policies`, or None on a robot that copied only this module and its two
+    dependencies (then only files load)."""
+    try:
+        from jaxnav import policies
+    except ImportError:
+        return None
+    return policies
+
+
+def _resolve(path: str | Path) -> Path:
+    """The actor file `path` names: itself, or a shipped policy of that name (`jaxnav.policies`)
+    when no such file exists."""
+    shipped = _shipped()
+    return Path(path) if shipped is None else shipped.resolve(path)
+
+
 def _read_archive(path: Path, max_bytes: int) -> dict[str, np.ndarray]:
     """Every member of the npz as a plain array, or PolicyFileError."""
     if not path.exists():
-        expected = f"an existing actor.npz file or a shipped policy name {policies.names()}"
-        raise PolicyFileError(path, None, expected, "no such file")
+        shipped = _shipped()
+        names = f" or a shipped policy name {shipped.names()}" if shipped else ""
+        raise PolicyFileError(path, None, f"an existing actor.npz file{names}", "no such file")
     if not path.is_file():
         raise PolicyFileError(path, None, "a regular file", "a directory or special file")
     try:
@@ -405,7 +422,7 @@ class NumpyPolicy:
         `path` may also name a shipped policy (`jaxnav.policies`, e.g. "default") when no file
         of that name exists.
         """
-        path = policies.resolve(path)
+        path = _resolve(path)
         rd = _Reader(path, _read_archive(path, max_bytes))
         version = rd.scalar("format_version", "int")
         if version != FORMAT_VERSION:

@@ -247,6 +247,20 @@ def seed_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200
     return grid, ys.mean(axis=0), ys.min(axis=0), ys.max(axis=0)
 
 
+def draw_seed_curves(ax: Axes, curves, color: str, label: str, marker: str = "") -> None:
+    """Curves [(x, y)] of one configuration over seeds on `ax`: their mean with the min-max band
+    (`seed_band`) when two or more overlap, else each curve as a line (labelled once)."""
+    band = seed_band(curves)
+    if band is None:
+        for i, (x, y) in enumerate(curves):
+            ax.plot(x, y, marker + "-", color=color, lw=1.4, ms=3, label=label if i == 0 else None)
+        return
+    grid, mean, low, high = band
+    ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
+    name = f"{label} (mean, min-max of {len(curves)} seeds)"
+    ax.plot(grid, mean, color=color, lw=1.6, label=name)
+
+
 def plot_success_against_time(
     curves: Mapping[str, Sequence[tuple[Sequence[float], Sequence[float]]]],
     path: str | Path,
@@ -258,16 +272,8 @@ def plot_success_against_time(
     fig = _new_figure((6.4, 4.0))
     ax = fig.add_subplot()
     for i, (label, runs) in enumerate(curves.items()):
-        color = f"C{i}"
         runs = [(np.asarray(x, float) / 60.0, np.asarray(y, float)) for x, y in runs]
-        band = seed_band(runs)
-        if band is None:
-            for j, (x, y) in enumerate(runs):
-                ax.plot(x, y, "o-", color=color, ms=3, label=label if j == 0 else None)
-        else:
-            grid, mean, low, high = band
-            ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
-            ax.plot(grid, mean, color=color, label=f"{label} ({len(runs)} seeds)")
+        draw_seed_curves(ax, runs, f"C{i}", label, marker="o")
     ax.set_xlabel("training wall-clock (minutes; compile included, evaluations excluded)")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)

@@ -258,3 +258,5 @@ def test_parallelism_keeps_the_presets_replay_ratio_and_resumes_by_file(tmp_path
     doc = par.run(par.build_parser().parse_args([*argv, "--seeds", "0", "1", "2"]))
     assert sorted(trained) == [(32, 2), (256, 2)]  # the finished runs were read back
     assert len(doc["runs"]) == 6
+    with pytest.raises(SystemExit, match="default-n32-seed0.json was measured with"):
+        par.run(par.build_parser().parse_args([*argv, "--eval-trials", "7"]))  # other protocol

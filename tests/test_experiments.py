@@ -233,16 +233,18 @@ def test_return_curve_weighs_rows_by_episodes(tmp_path):
 
 
 def test_seed_band_is_the_mean_and_range_over_the_common_episodes():
+    from jaxnav.viz import seed_band
+
     x = np.array([0.0, 10.0, 20.0])
     curves = [(x, np.full(3, 1.0)), (x + 5.0, np.full(3, 3.0)), (x, np.array([2.0, 4.0, 6.0]))]
-    grid, mean, low, high = tables.seed_band(curves, points=5)
+    grid, mean, low, high = seed_band(curves, points=5)
     assert grid.tolist() == [5.0, 8.75, 12.5, 16.25, 20.0]  # where all three have data
     third = np.interp(grid, x, [2.0, 4.0, 6.0])
     np.testing.assert_allclose(mean, (1.0 + 3.0 + third) / 3)
     np.testing.assert_allclose(low, 1.0)
     np.testing.assert_allclose(high, np.maximum(third, 3.0))
-    assert tables.seed_band(curves[:1]) is None  # one seed: drawn as a line
-    assert tables.seed_band([(x, x), (x + 30.0, x)]) is None  # no common range
+    assert seed_band(curves[:1]) is None  # one seed: drawn as a line
+    assert seed_band([(x, x), (x + 30.0, x)]) is None  # no common range
 
 
 def test_bad_arguments_exit_2(capsys):

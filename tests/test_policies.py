@@ -47,7 +47,7 @@ def test_a_local_file_wins_over_a_shipped_name_and_unknown_names_are_listed(
     assert policies.resolve("default") == policies.actor_path("default")
     Path("default").write_bytes(b"not an npz")
     assert policies.resolve("default") == Path("default")
-    with pytest.raises(PolicyFileError, match="default"):
+    with pytest.raises(PolicyFileError, match=r"^default: expected an \.npz archive written by"):
         NumpyPolicy.load("default")  # the local file is read, and refused
     unknown = r"shipped policy name \['default'\], got no such file"
     with pytest.raises(PolicyFileError, match=unknown):
@@ -136,3 +136,22 @@ def test_ship_writes_the_actor_and_a_card_of_its_own_evaluations(tmp_path: Path)
         ship(run, "mine", [tmp_path / "bad.json"], tmp_path / "out")
     with pytest.raises(ShipError, match="--name"):
         ship(run, "../escape", [], tmp_path / "out")
+    del doc["maps"]["test_1"]["collision_rate"]
+    doc["provenance"]["source"]["param_checksum"] = summary_checksum(run)
+    (tmp_path / "short.json").write_text(json.dumps(doc))
+    with pytest.raises(ShipError, match="short.json: map 'test_1': expected an EvalRecord"):
+        ship(run, "mine", [tmp_path / "short.json"], tmp_path / "out")
+
+
+def summary_checksum(run: Path) -> str:
+    return json.loads((run / "summary.json").read_text())["param_checksum"]
+
+
+def test_ship_command_exits_2_naming_the_fault(tmp_path: Path, capsys) -> None:
+    from jaxnav.experiments.cli import main
+
+    run, _ = _fake_run(tmp_path)
+    (run / "summary.json").write_text("{")
+    assert main(["ship", "--run", str(run), "--name", "x", "--out", str(tmp_path / "o")]) == 2
+    assert "summary.json: not valid JSON" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # nothing written

@@ -121,7 +121,8 @@ def time_to_target(cfg: TrainConfig, s: dict, target: float) -> dict:
     """Part 2: train `cfg` from scratch, evaluate on test_1 every `s["eval_every_s"]` seconds of
     training (`s["eval_trials"]` trials, `s["eval_max_steps"]`-step timeout), stop at the
     `target` success rate or after `s["train_budget_s"]` seconds (the check runs between
-    chunks of at most 100 iterations)."""
+    chunks of at most 100 iterations): of wall-clock, or of training alone (evaluations
+    excluded) when `s["budget_excludes_eval"]` is true."""
     t0 = time.perf_counter()
     seed = cfg.seed
     trainer = make_train(cfg)
@@ -135,6 +136,12 @@ def time_to_target(cfg: TrainConfig, s: dict, target: float) -> dict:
     curve, train_s, eval_s, iterations = [], 0.0, 0.0, 0
     best = {"success_rate": -1.0}
     compile_s = None
+
+    def spent() -> float:
+        """Seconds counted against the budget."""
+        wall = time.perf_counter() - t0
+        return wall - eval_s if s.get("budget_excludes_eval") else wall
+
     while iterations < total:
         t_train = time.perf_counter()
         since = 0.0
@@ -145,7 +152,7 @@ def time_to_target(cfg: TrainConfig, s: dict, target: float) -> dict:
             since = time.perf_counter() - t_train
             if compile_s is None:
                 compile_s = since
-            if time.perf_counter() - t0 > s["train_budget_s"]:
+            if spent() > s["train_budget_s"]:
                 break
         train_s += time.perf_counter() - t_train
         t_eval = time.perf_counter()
@@ -164,7 +171,7 @@ def time_to_target(cfg: TrainConfig, s: dict, target: float) -> dict:
         log(f"gpu: {point}")
         if point["success_rate"] > best["success_rate"]:
             best = point
-        if point["success_rate"] >= target or point["wall_s"] > s["train_budget_s"]:
+        if point["success_rate"] >= target or spent() > s["train_budget_s"]:
             break
     reached = best["success_rate"] >= target
     steps = int(runner.env_steps)

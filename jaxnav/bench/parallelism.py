@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from jaxnav.bench.common import log, parser, print_document, provenance
@@ -38,10 +39,10 @@ MIN_BATCH = 256
 
 
 def learner_for(n: int) -> tuple[int, int]:
-    """(batch size, updates per iteration) for N robots: batch max(256, N), and as many updates
-    as sample each new transition SAMPLES_PER_TRANSITION times on average (at least one)."""
+    """(batch size, updates per iteration) for N robots: batch max(256, N), and the fewest
+    updates that sample each new transition at least SAMPLES_PER_TRANSITION times on average."""
     batch = max(MIN_BATCH, n)
-    return batch, max(1, round(SAMPLES_PER_TRANSITION * n / batch))
+    return batch, math.ceil(SAMPLES_PER_TRANSITION * n / batch)
 
 
 def train_config(n: int, seed: int, preset: str = "default") -> TrainConfig:
@@ -70,8 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--preset", choices=sorted(PRESETS), default="default", help="training program (default)"
     )
     p.add_argument(
-        "--budget-s", type=float, default=900.0, help="training seconds per run (%(default)s)"
-    )
+        "--budget-s", type=float, default=900.0,
+        help="seconds of training per run, its compile included, evaluations not (%(default)s)",
+    )  # fmt: skip
     p.add_argument(
         "--eval-every-s", type=float, default=90.0, help="seconds between evaluations (90)"
     )
@@ -89,6 +91,16 @@ def build_parser() -> argparse.ArgumentParser:
 def run_file(out: Path, n: int, seed: int, preset: str = "default") -> Path:
     """Where the run of N robots, `seed` and `preset` keeps its result."""
     return out / f"{preset}-n{n}-seed{seed}.json"
+
+
+def _check_settings(path: Path, s: dict) -> None:
+    """Refuse a finished run measured with other settings: one figure, one protocol."""
+    got = json.loads(path.read_text()).get("settings")
+    if got != s:
+        raise SystemExit(
+            f"bench parallelism: {path} was measured with {got}, not {s}; give the same "
+            "flags or another --out"
+        )
 
 
 def figure(out: Path, runs: list[dict]) -> Path:
@@ -115,10 +127,13 @@ def run(args: argparse.Namespace) -> dict:
         "eval_every_s": args.eval_every_s,
         "eval_trials": args.eval_trials,
         "eval_max_steps": args.eval_max_steps,
+        "budget_excludes_eval": True,
     }
     for seed in args.seeds:
         for n in args.robots:
             path = run_file(out, n, seed, args.preset)
+            if path.exists():
+                _check_settings(path, s)
             if args.report_only or path.exists():
                 continue
             log(f"parallelism: N={n}, seed {seed}, learner {learner_for(n)}, {args.budget_s} s")

@@ -92,7 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     source = gen.add_mutually_exclusive_group(required=True)
     source.add_argument("--run", help="run folder (its config and newest checkpoint)")
-    source.add_argument("--actor", help="exported actor.npz instead of a run")
+    source.add_argument(
+        "--actor", help="exported actor.npz instead of a run, or a shipped name (default)"
+    )
     gen.add_argument(
         "--maps", nargs="+", default=None, metavar="NAME",
         help="suite maps to evaluate (default: all of them)",
@@ -101,7 +103,8 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=0, help="trial seed (0)")
     gen.add_argument(
         "--out", default=None,
-        help="output JSON (RUN/eval_heldout.json; with --actor, eval_heldout.json beside it)",
+        help="output JSON (RUN/eval_heldout.json; with --actor, eval_heldout.json beside the "
+        "file, or in this folder for a shipped name)",
     )  # fmt: skip
     ship = sub.add_parser(
         "ship",
@@ -113,7 +116,9 @@ def _parser() -> argparse.ArgumentParser:
         "find it by name.",
     )
     ship.add_argument("--run", required=True, help="train.py run folder (actor.npz, summary)")
-    ship.add_argument("--name", default="default", help="shipped name (default)")
+    ship.add_argument(
+        "--name", required=True, help="shipped name (`default` replaces the shipped default)"
+    )
     ship.add_argument(
         "--eval", nargs="*", default=[], metavar="JSON",
         help="eval.py / generalisation documents of this actor to put on the card",

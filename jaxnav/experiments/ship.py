@@ -10,11 +10,11 @@ Every evaluation must be of this actor (its `param_checksum`), so one card never
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Any
 
 from jaxnav import policies
+from jaxnav.fileio import atomic_write, write_text_atomic
 
 RECORD_KEYS = ("trials", "successes", "collisions", "timeouts", "stuck")
 """The counts a card keeps of each EvalRecord."""
@@ -33,12 +33,21 @@ def _read_json(path: Path) -> dict:
         raise ShipError(f"{path}: not valid JSON ({err})") from None
 
 
-def _row(name: str, record: dict, fidelity: str, source: str) -> dict[str, Any]:
-    row = {"map": name, "fidelity": fidelity, "source": source}
-    row.update({k: int(record[k]) for k in RECORD_KEYS if k in record})
-    row["success_rate"] = float(record["success_rate"])
-    row["success_ci95"] = [float(v) for v in record["ci"]["0.95"]]
-    row["collision_rate"] = float(record["collision_rate"])
+def _row(where: Path, name: str, record: dict, fidelity: str, source: str) -> dict[str, Any]:
+    """One card row from an EvalRecord (ShipError naming file, map and field if one is missing)."""
+    try:
+        row = {"map": name, "fidelity": fidelity, "source": source}
+        row.update({k: int(record[k]) for k in RECORD_KEYS[:4]})
+        if "stuck" in record:
+            row["stuck"] = int(record["stuck"])
+        row["success_rate"] = float(record["success_rate"])
+        row["success_ci95"] = [float(v) for v in record["ci"]["0.95"]]
+        row["collision_rate"] = float(record["collision_rate"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ShipError(
+            f"{where}: map {name!r}: expected an EvalRecord with {RECORD_KEYS[:4]}, "
+            f"success_rate, collision_rate and ci['0.95'] ({type(err).__name__}: {err})"
+        ) from None
     return row
 
 
@@ -49,7 +58,7 @@ def card_rows(
     eval.py document's maps."""
     checksum = summary["param_checksum"]
     rows = [
-        _row(m, rec, fidelity, "train.py final evaluation")
+        _row(run_dir / "summary.json", m, rec, fidelity, "train.py final evaluation")
         for m, rec in summary.get("eval", {}).items()
     ]
     for path in evals:
@@ -57,6 +66,8 @@ def card_rows(
         if "maps" not in doc or "provenance" not in doc:
             raise ShipError(f"{path}: expected eval.py's document (keys 'maps', 'provenance')")
         prov = doc["provenance"]
+        if "fidelity" not in prov:
+            raise ShipError(f"{path}: provenance has no 'fidelity'")
         got = prov.get("source", {}).get("param_checksum")
         if got != checksum:
             raise ShipError(
@@ -64,7 +75,7 @@ def card_rows(
                 f"{checksum} ({run_dir / 'summary.json'})"
             )
         source = f"eval.py, commit {str(prov.get('commit'))[:7]}, {prov.get('date', '?')[:10]}"
-        rows += [_row(m, rec, prov["fidelity"], source) for m, rec in doc["maps"].items()]
+        rows += [_row(path, m, rec, prov["fidelity"], source) for m, rec in doc["maps"].items()]
     return rows
 
 
@@ -108,11 +119,10 @@ def ship(
         "episodes": summary.get("episodes"),
         "results": rows,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(actor, out / f"{name}.npz")
-    path = out / f"{name}.json"
-    path.write_text(json.dumps(card, indent=1) + "\n")
-    return path
+    # Both files atomically, the actor first: a crash leaves the old pair, or the new actor
+    # beside the old card (whose actor_sha256 then says it is stale), never half a file.
+    atomic_write(out / f"{name}.npz", lambda f: f.write(actor.read_bytes()), binary=True)
+    return write_text_atomic(out / f"{name}.json", json.dumps(card, indent=1) + "\n")
 
 
 def card_table(card: dict[str, Any]) -> str:

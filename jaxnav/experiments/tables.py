@@ -31,7 +31,6 @@ from jaxnav.experiments.protocol import (
     combos,
 )
 from jaxnav.fileio import write_json_atomic, write_text_atomic
-from jaxnav.viz import seed_band
 
 # --------------------------------------------------------------------------- results
 
@@ -344,10 +343,12 @@ def plot_reward_curves(
     out: Path, todo: Sequence[Combo], rewards: Sequence[str], window: int, path: Path
 ) -> Path:
     """The paper's reward figure: one panel per reward, TD3 red, SAC blue (the `sac_delayed`
-    variant green); with several seeds, their mean and their min-max band (`seed_band`),
+    variant green); with several seeds, their mean and their min-max band (`viz.seed_band`),
     else one line per run."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    from jaxnav.viz import draw_seed_curves
 
     panels = [r for r in REWARDS if r in rewards] + [r for r in rewards if r not in REWARDS]
     ncols = 2 if len(panels) > 1 else 1
@@ -372,17 +373,7 @@ def plot_reward_curves(
                         curve
                     )
         for name, curves in groups.items():
-            color = colors.get(name, "tab:gray")
-            band = seed_band(curves)
-            if band is None:
-                for i, (x, y) in enumerate(curves):
-                    label = name.upper() if i == 0 else None
-                    ax.plot(x, y, color=color, lw=1.4, alpha=0.85, label=label)
-                continue
-            grid, mean, low, high = band
-            ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
-            label = f"{name.upper()} (mean, min-max of {len(curves)} seeds)"
-            ax.plot(grid, mean, color=color, lw=1.6, label=label)
+            draw_seed_curves(ax, curves, colors.get(name, "tab:gray"), name.upper())
         ax.set_title(names.get(reward, f"Reward {reward}"), fontsize=10)
         ax.set_xlabel("episodes")
         ax.set_ylabel(f"return (moving avg, {window} ep.)")
