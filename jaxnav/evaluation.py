@@ -86,6 +86,26 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return lo, hi
 
 
+def pair_interval(rate: float, pairs: int, level: float = 0.95) -> tuple[float, float]:
+    """Interval for a success `rate` measured over `pairs` start/goal pairs, the pairs taken as
+    the independent samples: the Clopper-Pearson bounds with k = pairs * rate successes out of
+    n = pairs (k need not be whole; the beta quantiles take it as it is).
+
+    A deterministic policy's trials of one pair differ only in start heading and sensor noise,
+    and in practice nearly all succeed or all fail, so 500 trials over 15 pairs say about as
+    much as 15 trials. Each pair's success fraction lies in [0, 1], so its variance is at most
+    that of a 0/1 trial with the same mean: this interval is conservative where outcomes vary
+    within a pair, and exact where every pair is all or nothing.
+    """
+    if pairs < 1 or not 0.0 <= rate <= 1.0:
+        raise ValueError(f"need pairs >= 1 and a rate in [0, 1], got {pairs}, {rate}")
+    alpha = 1.0 - level
+    k = pairs * float(rate)
+    lo = 0.0 if k <= 0 else float(stats.beta.ppf(alpha / 2, k, pairs - k + 1))
+    hi = 1.0 if k >= pairs else float(stats.beta.ppf(1 - alpha / 2, k + 1, pairs - k))
+    return lo, hi
+
+
 def rate_record(k: int, n: int) -> dict[str, Any]:
     """{"rate": k/n, "ci": {"0.90": [lo, hi], "0.95": [...], "0.99": [...]}}."""
     ci = {f"{lvl:.2f}": list(clopper_pearson(k, n, lvl)) for lvl in CI_LEVELS}
@@ -461,6 +481,8 @@ def summarize(res: TrialResults, pairs: np.ndarray) -> EvalRecord:
             }
         )
     k = int(succ.sum())
+    used = sum(1 for p in per_pair if p["trials"])  # pairs with at least one trial
+    pair_ci = {f"{lvl:.2f}": list(pair_interval(s_rec["rate"], used, lvl)) for lvl in CI_LEVELS}
     return {
         "trials": n,
         "successes": k,
@@ -470,6 +492,7 @@ def summarize(res: TrialResults, pairs: np.ndarray) -> EvalRecord:
         "collision_rate": c_rec["rate"],
         "timeout_rate": t_rec["rate"],
         "ci": s_rec["ci"],
+        "pair_ci": pair_ci,
         "collision_ci": c_rec["ci"],
         "timeout_ci": t_rec["ci"],
         "per_pair": per_pair,

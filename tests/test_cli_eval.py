@@ -428,7 +428,10 @@ def test_markdown_table_formats_missing_means() -> None:
         "mean_path_length_success": None,
     }
     table = markdown_table({"m": rec}).splitlines()
-    assert table[2] == "| m | 4 | 0.0 [0.0, 60.0] | 25.0 | 75.0 | 2 | – | – |"
+    assert table[2] == "| m | 4 | 0.0 [0.0, 60.0] | – | 25.0 | 75.0 | 2 | – | – |"  # no pair_ci
+    rec["pair_ci"] = {"0.95": [0.0, 0.7]}
+    table = markdown_table({"m": rec}).splitlines()
+    assert table[2] == "| m | 4 | 0.0 [0.0, 60.0] | [0.0, 70.0] | 25.0 | 75.0 | 2 | – | – |"
 
 
 # --------------------------------------------------------------------------- a real run folder

@@ -22,6 +22,7 @@ from jaxnav.evaluation import (
     default_pairs,
     enclosing_radius,
     evaluate_policy,
+    pair_interval,
     pairs_for,
     rate_record,
     start_headings,
@@ -99,6 +100,10 @@ def check_totals(rec: dict) -> None:
     assert rec["ci"] == rate_record(rec["successes"], n)["ci"]
     assert rec["collision_ci"] == rate_record(rec["collisions"], n)["ci"]
     assert rec["timeout_ci"] == rate_record(rec["timeouts"], n)["ci"]
+    pairs = sum(1 for p in rec["per_pair"] if p["trials"])
+    for level, (lo, hi) in rec["pair_ci"].items():
+        assert (lo, hi) == pair_interval(rec["success_rate"], pairs, float(level))
+        assert lo <= rec["success_rate"] <= hi
     json.dumps({k: v for k, v in rec.items() if k != "paths"})
 
 
@@ -121,6 +126,23 @@ def test_clopper_pearson_matches_scipy_binomtest(k: int, n: int) -> None:
         lo, hi = clopper_pearson(k, n, level)
         assert lo == pytest.approx(ref.low, abs=1e-6) and hi == pytest.approx(ref.high, abs=1e-6)
     assert clopper_pearson(0, n)[0] == 0.0 and clopper_pearson(n, n)[1] == 1.0
+
+
+def test_pair_interval_takes_the_pairs_as_the_samples() -> None:
+    """All-or-nothing pairs (11 of 15 solved, 33 trials each): the pair interval is the exact
+    interval of 11 in 15, far wider than the one over the 495 trials; a fractional count sits
+    between its whole neighbours; 15 of 15 keeps a lower bound below 1."""
+    for level in CI_LEVELS:
+        assert pair_interval(11 / 15, 15, level) == pytest.approx(clopper_pearson(11, 15, level))
+    lo, hi = pair_interval(11 / 15, 15)
+    t_lo, t_hi = clopper_pearson(11 * 33, 15 * 33)
+    assert hi - lo > 3 * (t_hi - t_lo)
+    mid = pair_interval(11.5 / 15, 15)
+    assert pair_interval(11 / 15, 15)[0] < mid[0] < pair_interval(12 / 15, 15)[0]
+    assert pair_interval(1.0, 15) == pytest.approx((clopper_pearson(15, 15)[0], 1.0))
+    assert pair_interval(0.0, 15) == pytest.approx((0.0, clopper_pearson(0, 15)[1]))
+    with pytest.raises(ValueError):
+        pair_interval(0.5, 0)
 
 
 def test_clopper_pearson_rejects_bad_input() -> None:

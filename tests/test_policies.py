@@ -35,6 +35,8 @@ def test_the_default_actor_matches_its_card() -> None:
         assert rec["successes"] + rec["collisions"] + rec["timeouts"] == rec["trials"] >= 100
         lo, hi = rec["success_ci95"]
         assert lo <= rec["success_rate"] == rec["successes"] / rec["trials"] <= hi
+        p_lo, p_hi = rec["success_pair_ci95"]  # 15 pairs: wider than over 200-500 trials
+        assert p_lo <= lo <= rec["success_rate"] <= hi <= p_hi
     action = policy(np.full(policy.obs_dim, 0.5))
     assert 0.0 <= action[0] <= policy.v_max and abs(action[1]) <= policy.w_max
     assert card_table(card).count("\n") == len(card["results"]) + 1

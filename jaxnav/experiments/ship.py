@@ -3,7 +3,8 @@
 The card (`NAME.json` beside `NAME.npz`) records where the actor came from (preset, seed,
 commit, transitions, `param_checksum`) and how it did: the run's final evaluation on its
 training maps (`summary.json`) and every eval.py document given, map by map (trials, successes,
-collisions, timeouts, stuck, the 95 % Clopper-Pearson interval of the success rate, fidelity).
+collisions, timeouts, stuck, the 95 % Clopper-Pearson interval of the success rate over the
+trials and the one over the start/goal pairs (`jaxnav.evaluation.pair_interval`), fidelity).
 Every evaluation must be of this actor (its `param_checksum`), so one card never mixes policies.
 """
 
@@ -14,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from jaxnav import policies
+from jaxnav.evaluation import pair_interval
 from jaxnav.fileio import atomic_write, write_text_atomic
 
 RECORD_KEYS = ("trials", "successes", "collisions", "timeouts", "stuck")
@@ -42,6 +44,11 @@ def _row(where: Path, name: str, record: dict, fidelity: str, source: str) -> di
             row["stuck"] = int(record["stuck"])
         row["success_rate"] = float(record["success_rate"])
         row["success_ci95"] = [float(v) for v in record["ci"]["0.95"]]
+        if "pair_ci" in record:  # the pairs as the samples (jaxnav.evaluation.pair_interval)
+            row["success_pair_ci95"] = [float(v) for v in record["pair_ci"]["0.95"]]
+        elif record.get("per_pair"):  # a record from before pair_ci: the same interval
+            pairs = sum(1 for p in record["per_pair"] if p["trials"])
+            row["success_pair_ci95"] = list(pair_interval(row["success_rate"], pairs))
         row["collision_rate"] = float(record["collision_rate"])
     except (KeyError, TypeError, ValueError) as err:
         raise ShipError(
@@ -128,13 +135,16 @@ def ship(
 def card_table(card: dict[str, Any]) -> str:
     """The card's results as a Markdown table (success with its 95 % interval, collisions)."""
     lines = [
-        "| map | fidelity | trials | success % (95 % CI) | collision % | stuck |",
+        "| map | fidelity | trials | success % (95 % CI over trials; over pairs) | collision % "
+        "| stuck |",
         "|---|---|---|---|---|---|",
     ]
     for r in card["results"]:
         lo, hi = (100 * v for v in r["success_ci95"])
+        plo, phi = (100 * v for v in r.get("success_pair_ci95", (float("nan"),) * 2))
         lines.append(
             f"| {r['map']} | {r['fidelity']} | {r['trials']} | {100 * r['success_rate']:.1f} "
-            f"({lo:.1f}-{hi:.1f}) | {100 * r['collision_rate']:.1f} | {r.get('stuck', '')} |"
+            f"({lo:.1f}-{hi:.1f}; {plo:.1f}-{phi:.1f}) | {100 * r['collision_rate']:.1f} | "
+            f"{r.get('stuck', '')} |"
         )
     return "\n".join(lines)

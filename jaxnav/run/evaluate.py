@@ -227,16 +227,19 @@ def plan(cfg: EvalConfig) -> Plan:
 def markdown_table(records: dict) -> str:
     """The Markdown summary table of {stem: EvalRecord}."""
     head = (
-        "| map | trials | success % [95% CI] | collision % | timeout % | stuck | mean steps "
-        "| mean path length (m) |"
+        "| map | trials | success % [95% CI] | [95% CI over pairs] | collision % | timeout % "
+        "| stuck | mean steps | mean path length (m) |"
     )
-    rows = [head, "|---|---:|---|---:|---:|---:|---:|---:|"]
+    rows = [head, "|---|---:|---|---|---:|---:|---:|---:|---:|"]
     fmt = lambda x, spec: "–" if x is None else format(x, spec)
     for stem, r in records.items():
         lo, hi = r["ci"]["0.95"]
+        plo, phi = r["pair_ci"]["0.95"] if "pair_ci" in r else (None, None)
         rows.append(
             f"| {stem} | {r['trials']} | {100 * r['success_rate']:.1f} "
-            f"[{100 * lo:.1f}, {100 * hi:.1f}] | {100 * r['collision_rate']:.1f} | "
+            f"[{100 * lo:.1f}, {100 * hi:.1f}] | "
+            + ("–" if plo is None else f"[{100 * plo:.1f}, {100 * phi:.1f}]")
+            + f" | {100 * r['collision_rate']:.1f} | "
             f"{100 * r['timeout_rate']:.1f} | {r['stuck']} | "
             f"{fmt(r['mean_steps_success'], '.1f')} | {fmt(r['mean_path_length_success'], '.2f')} |"
         )
