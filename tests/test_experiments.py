@@ -192,6 +192,23 @@ def test_pooled_and_compare_mark_disjoint_intervals():
     assert tables.compare({"sac-hu": close, "sac-ours": a}, "sac-ours")["overlap"]
     assert tables.compare({"sac-hu": b}, "sac-ours") is None
     assert tables.compare({"sac-ours": a, "sac-hu": None}, "sac-ours") is None
+    assert a["pair_ci"] is None and s["overlap_pairs"] is None  # records without per_pair
+
+
+def test_pooled_intervals_over_pairs_are_wider_and_can_overturn_a_mark():
+    """Three seeds of 500 trials over 15 pairs: 78 % against 70 % is disjoint over the 1 500
+    trials per column but not over the 45 (seed, pair) units."""
+    pairs = [{"trials": 33 + (i < 5)} for i in range(15)]
+    rec = lambda k: {**_rec(k, 500), "success_rate": k / 500, "per_pair": pairs}
+    ours = tables.pooled([rec(k) for k in (400, 380, 390)])
+    other = tables.pooled([rec(350)] * 3)
+    assert ours["pair_units"] == 45
+    lo, hi = ours["ci"]["0.95"]
+    plo, phi = ours["pair_ci"]["0.95"]
+    assert plo < lo < ours["success_rate"] < hi < phi
+    s = tables.compare({"sac-hu": other, "sac-ours": ours}, "sac-ours")
+    assert s["significant"] and s["overlap_pairs"] and not s["significant_over_pairs"]
+    assert "over pairs: overlap" in tables._sig_text(s)
 
 
 def test_train_state_and_eval_done(tmp_path):

@@ -43,13 +43,22 @@ def _load_maps(path: Path) -> dict:
 
 
 def pooled(records: Sequence[dict]) -> dict | None:
-    """Successes and trials summed over seeds, with the Clopper-Pearson intervals."""
-    from jaxnav.evaluation import CI_LEVELS, clopper_pearson
+    """Successes and trials summed over seeds, with the Clopper-Pearson intervals over the
+    trials (`ci`) and over the (seed, start/goal pair) units (`pair_ci`,
+    `jaxnav.evaluation.pair_interval`: a deterministic policy's trials of one pair nearly
+    always end alike, so the pairs are the independent samples)."""
+    from jaxnav.evaluation import CI_LEVELS, clopper_pearson, pair_interval
 
     if not records:
         return None
     k = sum(int(r["successes"]) for r in records)
     n = sum(int(r["trials"]) for r in records)
+    units = sum(sum(1 for p in r.get("per_pair", []) if p["trials"]) for r in records)
+    pair_ci = (
+        {f"{lvl:.2f}": list(pair_interval(k / n, units, lvl)) for lvl in CI_LEVELS}
+        if units
+        else None
+    )
     return {
         "trials": n,
         "successes": k,
@@ -58,6 +67,8 @@ def pooled(records: Sequence[dict]) -> dict | None:
         "timeout_rate": sum(int(r["timeouts"]) for r in records) / n,
         "stuck": sum(int(r.get("stuck", 0)) for r in records),
         "ci": {f"{lvl:.2f}": list(clopper_pearson(k, n, lvl)) for lvl in CI_LEVELS},
+        "pair_ci": pair_ci,
+        "pair_units": units,
         "per_seed": [float(r["success_rate"]) for r in records],
         "seeds": len(records),
     }
@@ -73,6 +84,11 @@ def compare(cells: dict[str, dict | None], ours: str) -> dict | None:
     lo, hi = mine["ci"][CI_LEVEL]
     olo, ohi = others[best]["ci"][CI_LEVEL]
     overlap = lo <= ohi and olo <= hi
+    overlap_pairs = None
+    if mine.get("pair_ci") and others[best].get("pair_ci"):
+        plo, phi = mine["pair_ci"][CI_LEVEL]
+        qlo, qhi = others[best]["pair_ci"][CI_LEVEL]
+        overlap_pairs = plo <= qhi and qlo <= phi
     return {
         "ours": ours,
         "next_best": best,
@@ -82,6 +98,8 @@ def compare(cells: dict[str, dict | None], ours: str) -> dict | None:
         "next_best_ci": [olo, ohi],
         "overlap": overlap,
         "significant": not overlap,
+        "overlap_pairs": overlap_pairs,
+        "significant_over_pairs": None if overlap_pairs is None else not overlap_pairs,
         "ours_better": mine["success_rate"] > others[best]["success_rate"],
     }
 
@@ -241,9 +259,11 @@ def _sig_text(s: dict | None) -> str:
     if s is None:
         return "–"
     rel = "higher" if s["ours_better"] else "not higher"
+    pairs = s.get("overlap_pairs")
+    over_pairs = "" if pairs is None else f"; over pairs: {'overlap' if pairs else 'disjoint'}"
     if s["overlap"]:
-        return f"overlaps {_label(s['next_best'])} (not significant)"
-    return f"disjoint from {_label(s['next_best'])}: ours {rel} (significant)"
+        return f"overlaps {_label(s['next_best'])} (not significant{over_pairs})"
+    return f"disjoint from {_label(s['next_best'])}: ours {rel} (significant{over_pairs})"
 
 
 def _overrides(budget: dict) -> str:
@@ -269,7 +289,10 @@ def markdown(doc: dict) -> str:
         f"preset `{b['preset']}` with {_overrides(b)}, map schedule "
         f"`{b['map_schedule']}`, maps {', '.join(TRAIN_MAPS)}. Bold: the best of a row. "
         '"Ours vs next best": whether ours\' interval overlaps that of the best other column '
-        "(disjoint intervals = a significant difference).",
+        "(disjoint intervals = a significant difference), over the trials as the paper counts "
+        "them and over the start/goal pairs (a deterministic policy's trials of one pair nearly "
+        "always end alike, so the pairs of all seeds are the independent samples; "
+        "`results.json` has both intervals).",
         "",
         f"Generated {doc['generated']} (commit {doc['provenance'].get('commit') or 'unknown'}).",
     ]
