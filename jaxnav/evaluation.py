@@ -106,6 +106,12 @@ def pair_interval(rate: float, pairs: int, level: float = 0.95) -> tuple[float, 
     return lo, hi
 
 
+def pairs_tried(per_pair: Sequence[dict]) -> int:
+    """How many pairs of a record's `per_pair` list had at least one trial (the samples of
+    `pair_interval`)."""
+    return sum(1 for p in per_pair if p["trials"])
+
+
 def rate_record(k: int, n: int) -> dict[str, Any]:
     """{"rate": k/n, "ci": {"0.90": [lo, hi], "0.95": [...], "0.99": [...]}}."""
     ci = {f"{lvl:.2f}": list(clopper_pearson(k, n, lvl)) for lvl in CI_LEVELS}
@@ -481,7 +487,7 @@ def summarize(res: TrialResults, pairs: np.ndarray) -> EvalRecord:
             }
         )
     k = int(succ.sum())
-    used = sum(1 for p in per_pair if p["trials"])  # pairs with at least one trial
+    used = pairs_tried(per_pair)
     pair_ci = {f"{lvl:.2f}": list(pair_interval(s_rec["rate"], used, lvl)) for lvl in CI_LEVELS}
     return {
         "trials": n,

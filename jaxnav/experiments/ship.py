@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from jaxnav import policies
-from jaxnav.evaluation import pair_interval
+from jaxnav.evaluation import pair_interval, pairs_tried
 from jaxnav.fileio import atomic_write, write_text_atomic
 
 RECORD_KEYS = ("trials", "successes", "collisions", "timeouts", "stuck")
@@ -47,7 +47,7 @@ def _row(where: Path, name: str, record: dict, fidelity: str, source: str) -> di
         if "pair_ci" in record:  # the pairs as the samples (jaxnav.evaluation.pair_interval)
             row["success_pair_ci95"] = [float(v) for v in record["pair_ci"]["0.95"]]
         elif record.get("per_pair"):  # a record from before pair_ci: the same interval
-            pairs = sum(1 for p in record["per_pair"] if p["trials"])
+            pairs = pairs_tried(record["per_pair"])
             row["success_pair_ci95"] = list(pair_interval(row["success_rate"], pairs))
         row["collision_rate"] = float(record["collision_rate"])
     except (KeyError, TypeError, ValueError) as err:

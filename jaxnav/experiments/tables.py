@@ -47,13 +47,13 @@ def pooled(records: Sequence[dict]) -> dict | None:
     trials (`ci`) and over the (seed, start/goal pair) units (`pair_ci`,
     `jaxnav.evaluation.pair_interval`: a deterministic policy's trials of one pair nearly
     always end alike, so the pairs are the independent samples)."""
-    from jaxnav.evaluation import CI_LEVELS, clopper_pearson, pair_interval
+    from jaxnav.evaluation import CI_LEVELS, clopper_pearson, pair_interval, pairs_tried
 
     if not records:
         return None
     k = sum(int(r["successes"]) for r in records)
     n = sum(int(r["trials"]) for r in records)
-    units = sum(sum(1 for p in r.get("per_pair", []) if p["trials"]) for r in records)
+    units = sum(pairs_tried(r.get("per_pair", [])) for r in records)
     pair_ci = (
         {f"{lvl:.2f}": list(pair_interval(k / n, units, lvl)) for lvl in CI_LEVELS}
         if units
