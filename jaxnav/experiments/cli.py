@@ -1,4 +1,5 @@
-"""`python -m jaxnav.experiments paper | generalisation | ship`: the experiments' command line."""
+"""`python -m jaxnav.experiments paper | generalisation | ship | compare`: the experiments'
+command line."""
 
 from __future__ import annotations
 
@@ -126,7 +127,32 @@ def _parser() -> argparse.ArgumentParser:
     ship.add_argument(
         "--out", default=None, help="folder to write to (the installed jaxnav/policies)"
     )
+    cmp = sub.add_parser(
+        "compare",
+        help="evaluation documents of several seeds and setups side by side (Markdown)",
+        description="Print one Markdown row per map: each seed's success rate with its 95 % "
+        "interval over the start/goal pairs and its collision rate, the rates pooled over the "
+        "seeds, and whether each setup's pooled interval overlaps the first one's. Reads every "
+        "eval*.json (eval.py, experiments generalisation) in DIR/seed<S>/, the folders of "
+        "train.py --num-seeds, or in DIR itself as one seed.",
+    )
+    cmp.add_argument(
+        "setups", nargs="+", metavar="LABEL=DIR",
+        help="a label for the table and the folder of its evaluation documents",
+    )  # fmt: skip
     return p
+
+
+def compare_command(args: argparse.Namespace) -> int:
+    """`python -m jaxnav.experiments compare`: the per-seed and pooled table."""
+    from jaxnav.experiments.compare import CompareError, compare_table
+
+    try:
+        print(compare_table(args.setups))
+    except CompareError as err:
+        print(f"experiments: error: {err}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def ship_command(args: argparse.Namespace) -> int:
@@ -182,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         return generalisation(args)
     if args.command == "ship":
         return ship_command(args)
+    if args.command == "compare":
+        return compare_command(args)
     from jaxnav.rewards import available_rewards
 
     unknown = [r for r in args.rewards if r not in available_rewards()]
