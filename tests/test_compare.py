@@ -79,6 +79,21 @@ def test_a_folder_without_seed_folders_is_one_seed_and_missing_maps_show_a_dash(
     assert rows["test_1"][6] == "overlap"
 
 
+def test_the_runs_own_final_evaluation_fills_the_maps_no_document_covers(tmp_path):
+    seed = tmp_path / "run" / "seed0"
+    _write(seed, "eval_test.json", {"test_1": _record(9), "train_small": _record(15)})
+    final = {"train_small": _record(6), "train_large": _record(3)}
+    summary = {"param_checksum": "x", "eval": final}
+    (seed / "summary.json").write_text(json.dumps(summary))
+    setup = load_setup(f"run={tmp_path / 'run'}")
+    maps = setup.records[0]
+    assert set(maps) == {"test_1", "train_small", "train_large"}
+    assert maps["train_small"][1].name == "eval_test.json"  # a document wins over the summary
+    assert maps["train_large"][1].name == "summary.json"
+    (seed / "summary.json").write_text(json.dumps({"param_checksum": "x"}))  # no final eval
+    assert set(load_setup(f"run={tmp_path / 'run'}").records[0]) == {"test_1", "train_small"}
+
+
 def test_bad_input_names_the_argument_folder_file_or_map(tmp_path, capsys):
     with pytest.raises(CompareError, match="expected LABEL=DIR"):
         compare_table([str(tmp_path)])

@@ -27,10 +27,11 @@ therefore continues where it stopped when the same command runs again.
 Modules: `protocol` (maps, the paper's numbers, scales, each combination's configs), `runner`
 (training and evaluating combinations), `tables` (pooled results, tables, figure, report),
 `compare` (evaluation documents of several seeds and setups in one table: `python -m
-jaxnav.experiments compare LABEL=DIR ...`), `cli` (the command line). Scales (`SCALES`): `tiny` (seconds per combination; tests, CI,
-notebooks), `quick` (the whole 8-combination sweep on a 2-core CPU within 2 hours), `full` (the
-paper's protocol for an accelerator: the `paper` preset, 500 / 200 trials, the global map
-schedule).
+jaxnav.experiments compare LABEL=DIR ...`), `cli` (the command line). Scales (`SCALES`):
+`tiny` (seconds per combination; tests, CI, notebooks), `quick` (the paper's protocol at
+laptop scale: 12-35 minutes per combination and seed on 2 CPU cores, resumable across
+sittings), `full` (the paper's protocol for an accelerator: the `paper` preset, 500 / 200
+trials, the global map schedule).
 """
 
 from jaxnav.experiments.protocol import (

@@ -134,7 +134,8 @@ def _parser() -> argparse.ArgumentParser:
         "interval over the start/goal pairs and its collision rate, the rates pooled over the "
         "seeds, and whether each setup's pooled interval overlaps the first one's. Reads every "
         "eval*.json (eval.py, experiments generalisation) in DIR/seed<S>/, the folders of "
-        "train.py --num-seeds, or in DIR itself as one seed.",
+        "train.py --num-seeds, or in DIR itself as one seed, and the final evaluation of "
+        "summary.json (train.py) for maps no eval*.json covers.",
     )
     cmp.add_argument(
         "setups", nargs="+", metavar="LABEL=DIR",

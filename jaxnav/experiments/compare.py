@@ -2,7 +2,8 @@
 
 `python -m jaxnav.experiments compare LABEL=DIR ...` reads every `eval*.json` document that
 eval.py or `experiments generalisation` wrote under DIR, one seed per `seed<S>` folder (the
-layout of `train.py --num-seeds`; a DIR without such folders is one seed), and prints one
+layout of `train.py --num-seeds`; a DIR without such folders is one seed), and the final
+evaluation in `summary.json` for maps that no document covers, and prints one
 Markdown row per map: each seed's success rate with its 95 % interval over the start/goal
 pairs and its collision rate, the setup's rates pooled over its seeds (`tables.pooled`, the
 (seed, pair) units as the samples), and, from the second setup on, whether its pooled interval
@@ -67,31 +68,42 @@ def load_setup(spec: str) -> Setup:
     for seed, seed_dir in _seed_folders(folder):
         maps: dict[str, tuple[dict, Path]] = {}
         for doc_path in sorted(seed_dir.glob("eval*.json")):
-            try:
-                doc = json.loads(doc_path.read_text())
-                doc_maps = doc["maps"]
-                if not isinstance(doc_maps, dict):
-                    raise TypeError("maps is not an object")
-            except (OSError, ValueError, KeyError, TypeError) as err:
-                raise CompareError(
-                    f"{doc_path}: not an evaluation document (expected JSON with a 'maps' "
-                    f"object, as eval.py writes): {err}"
-                ) from err
-            for name, record in doc_maps.items():
-                missing = [k for k in REQUIRED if k not in record]
-                if missing:
-                    raise CompareError(f"{doc_path}: map {name!r} lacks {missing}")
+            for name, record in _records(doc_path, "maps").items():
                 if name in maps:
                     raise CompareError(
                         f"{label}, seed {seed}: map {name!r} is in both {maps[name][1]} and "
                         f"{doc_path}"
                     )
                 maps[name] = (record, doc_path)
+        summary = seed_dir / "summary.json"
+        if summary.is_file() and '"eval"' in summary.read_text():
+            # train.py's final evaluation, for the maps no document covers
+            for name, record in _records(summary, "eval").items():
+                maps.setdefault(name, (record, summary))
         if maps:
             setup.records[seed] = maps
     if not setup.records:
         raise CompareError(f"{label}: no eval*.json document under {folder}")
     return setup
+
+
+def _records(path: Path, key: str) -> dict[str, dict]:
+    """The EvalRecord dicts by map of `path`'s `key` object (`maps` in eval.py's documents,
+    `eval` in train.py's summary.json); CompareError naming the file and map otherwise."""
+    try:
+        records = json.loads(path.read_text())[key]
+        if not isinstance(records, dict):
+            raise TypeError(f"{key} is not an object")
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise CompareError(
+            f"{path}: not an evaluation document (expected JSON with a {key!r} object, as "
+            f"{'eval.py' if key == 'maps' else 'train.py'} writes): {err}"
+        ) from err
+    for name, record in records.items():
+        missing = [k for k in REQUIRED if k not in record]
+        if missing:
+            raise CompareError(f"{path}: map {name!r} lacks {missing}")
+    return records
 
 
 def _interval(cell: dict) -> tuple[float, float] | None:
