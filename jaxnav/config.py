@@ -579,7 +579,8 @@ _DEFAULT_TRAIN = TrainConfig(
     delayed_reward=True,
     delayed_horizon=3,
 )
-"""The default preset's training program (the transfer preset changes its maps)."""
+"""The default preset's training program (the transfer preset changes its maps, schedule and
+budget)."""
 
 PRESETS: dict[str, Preset] = {
     "default": Preset(
@@ -594,11 +595,13 @@ PRESETS: dict[str, Preset] = {
         _DEFAULT_TRAIN.replace(
             env=EnvConfig(map_schedule="per-robot", map_switch_episodes=5),
             maps=TRAIN_MAPS + TRANSFER_MAPS,
+            total_steps=1_280_000,
         ),
         RunConfig(),
-        "the default's learner and budget on 11 maps at once: the three training maps and "
-        "eight SLAM-like procedural maps (offices, rooms, U-traps, a hall; 0.03-0.1 m cells), "
-        "each robot drawing a new map every 5 of its episodes",
+        "for maps unlike the bundled ones: the default's learner on 11 maps at once (the three "
+        "training maps and eight SLAM-like procedural maps: offices, rooms, U-traps, a hall; "
+        "0.03-0.1 m cells), each robot drawing a new map every 5 of its episodes, for twice "
+        "the default's budget (1.28 M transitions)",
     ),
     "smoke": Preset(
         TrainConfig(
