@@ -103,7 +103,10 @@ def test_wheel_carries_maps_license_and_scripts(built) -> None:
         scripts = whl.read(info.replace("METADATA", "entry_points.txt")).decode()
         maps_yaml = whl.read("jaxnav/_maps/test_1.yaml")
     assert {f"jaxnav/_maps/{f}" for f in bundled_files()} <= names
-    assert {"jaxnav/policies/default.npz", "jaxnav/policies/default.json"} <= names
+    from jaxnav import policies
+
+    shipped = {f"jaxnav/policies/{n}{ext}" for n in policies.names() for ext in (".npz", ".json")}
+    assert {"jaxnav/policies/default.npz", "jaxnav/policies/transfer.npz"} <= shipped <= names
     assert maps_yaml == (ROOT / "maps" / "test_1.yaml").read_bytes()
     assert not any(n.startswith(("maps/", "tests/")) for n in names)  # only inside the package
     assert info.replace("METADATA", "licenses/LICENSE") in names

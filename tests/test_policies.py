@@ -1,10 +1,11 @@
-"""The shipped policies (`jaxnav.policies`): the default actor matches its card, loads by name
+"""The shipped policies (`jaxnav.policies`): each shipped actor matches its card, loads by name
 wherever an actor file is read, and drives; `experiments ship` writes a card that checks its
 sources."""
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -13,25 +14,30 @@ import pytest
 
 from jaxnav import policies
 from jaxnav.experiments.ship import ShipError, card_table, ship
+from jaxnav.mapgen import load_maps
 from jaxnav.policy_numpy import NumpyPolicy, PolicyFileError
 
 ROOT = Path(__file__).resolve().parent.parent
 TEST_MAPS = ("test_1", "test_2", "test_3")
 
 
-def test_the_default_actor_matches_its_card() -> None:
-    assert "default" in policies.names()
-    card = policies.card("default")
-    path = policies.actor_path("default")
-    assert card["name"] == "default" and card["actor_file"] == path.name
+@pytest.mark.parametrize("name", ["default", "transfer"])
+def test_each_shipped_actor_matches_its_card(name: str) -> None:
+    from jaxnav.config import PRESETS
+
+    assert name in policies.names()
+    card = policies.card(name)
+    path = policies.actor_path(name)
+    assert card["name"] == name and card["actor_file"] == path.name
     assert card["actor_sha256"] == policies.file_sha256(path)
-    policy = NumpyPolicy.load("default")  # a shipped name where a path is expected
+    policy = NumpyPolicy.load(name)  # a shipped name where a path is expected
     assert policy.path == path and policy.param_checksum == card["param_checksum"]
-    assert card["preset"] == "default" and card["algo"] == policy.algo
+    assert card["preset"] == name and card["preset"] in PRESETS and card["algo"] == policy.algo
     assert card["hidden"] == [int(k.shape[1]) for k, _ in policy.layers[:-1]]
     maps = {r["map"]: r for r in card["results"]}
-    for name in (*card["training_maps"], *TEST_MAPS):  # the card covers the paper's maps
-        rec = maps[name]
+    trained_on = [m.name for m in load_maps(card["training_maps"])]  # procedural specs expand
+    for map_name in (*trained_on, *TEST_MAPS):  # the card covers these maps
+        rec = maps[map_name]
         assert rec["successes"] + rec["collisions"] + rec["timeouts"] == rec["trials"] >= 100
         lo, hi = rec["success_ci95"]
         assert lo <= rec["success_rate"] == rec["successes"] / rec["trials"] <= hi
@@ -51,7 +57,7 @@ def test_a_local_file_wins_over_a_shipped_name_and_unknown_names_are_listed(
     assert policies.resolve("default") == Path("default")
     with pytest.raises(PolicyFileError, match=r"^default: expected an \.npz archive written by"):
         NumpyPolicy.load("default")  # the local file is read, and refused
-    unknown = r"shipped policy name \['default'\], got no such file"
+    unknown = rf"shipped policy name {re.escape(str(policies.names()))}, got no such file"
     with pytest.raises(PolicyFileError, match=unknown):
         NumpyPolicy.load("defualt")
     with pytest.raises(KeyError, match="defualt.*shipped"):
