@@ -87,7 +87,13 @@ class EnvConfig:
 
     # --- robot and kinematics (§2) ---
     radius: float = 0.175
-    """Robot disc radius in metres."""
+    """Robot disc radius in metres (of every evaluation trial, and of training episodes unless
+    `radius_range` is set)."""
+    radius_range: tuple[float, float] | None = None
+    """(smallest, largest) robot radius in metres, or None: each training episode (`reset` and
+    the auto-reset) draws its robot's radius uniformly from this range, a domain randomisation
+    for robots of other sizes; `reset_to` (evaluation) keeps `radius`. The policy does not
+    observe the radius. Spawn cells and free regions are those of the largest robot."""
     control_dt: float = 0.5
     """Seconds per control step (one `env.step`)."""
     max_substep_dt: float = 0.1
@@ -229,6 +235,15 @@ class EnvConfig:
             errors.append(f"range_noise_std must be >= 0, got {self.range_noise_std!r}")
         if not 0 <= self.beam_dropout < 1:
             errors.append(f"beam_dropout must be in [0, 1), got {self.beam_dropout!r}")
+        if self.radius_range is not None:
+            rng = tuple(self.radius_range)
+            if not (len(rng) == 2 and all(math.isfinite(r) for r in rng) and 0 < rng[0] <= rng[1]):
+                errors.append(
+                    "radius_range must be None or (smallest, largest) metres with "
+                    f"0 < smallest <= largest, got {self.radius_range!r}"
+                )
+            else:
+                object.__setattr__(self, "radius_range", (float(rng[0]), float(rng[1])))
         if self.map_schedule not in MAP_SCHEDULES:
             errors.append(f"map_schedule must be one of {MAP_SCHEDULES}, got {self.map_schedule!r}")
         if errors:
@@ -248,6 +263,11 @@ class EnvConfig:
     def num_substeps(self) -> int:
         """Integration sub-steps per control step."""
         return max(1, math.ceil(self.control_dt / self.max_substep_dt - 1e-9))
+
+    @property
+    def largest_radius(self) -> float:
+        """Radius in metres of the largest robot an episode can have (maps are banked for it)."""
+        return max(self.radius, self.radius_range[1]) if self.radius_range else self.radius
 
     @property
     def ideal_actuator(self) -> bool:
@@ -774,7 +794,7 @@ class EvalConfig:
     """Checkpoint step of --run to evaluate (default: the newest one)."""
     actor: str | None = None
     """Exported actor.npz (NumpyPolicy format) to evaluate instead of a run, or the name of a
-    shipped policy (`default`); needs --map."""
+    shipped policy (`default`, `transfer`: `jaxnav.policies.names()`); needs --map."""
     map: tuple[str, ...] = ()
     """Map YAML (ROS map_server) or procedural spec to evaluate on; repeat the flag for several
     maps (default with --run: the run's training maps)."""

@@ -53,6 +53,9 @@ class EnvState:
     # [2] (v m/s, omega rad/s) last clipped command, still acting during the latency; None
     # without actuation latency (so default-fidelity states keep their leaves and checkpoints).
     command: jax.Array | None = None
+    # [] metres, this episode's robot radius; None without `EnvConfig.radius_range` (every
+    # robot then has `EnvConfig.radius`, and states keep their leaves and checkpoints).
+    radius: jax.Array | None = None
 
 
 class NavEnv:
@@ -62,11 +65,12 @@ class NavEnv:
         self.cfg = cfg
         self.bank = bank
         min_res = float(jnp.min(bank.resolution))
-        self.window = collision_window(cfg.radius, min_res)
-        if bank.pad < math.ceil(cfg.radius / min_res) + 1:
+        largest = cfg.largest_radius
+        self.window = collision_window(largest, min_res)
+        if bank.pad < math.ceil(largest / min_res) + 1:
             raise ValueError(
-                f"map bank border ({bank.pad} cells) is too thin for radius {cfg.radius} m; "
-                "build the bank with the same radius as the EnvConfig"
+                f"map bank border ({bank.pad} cells) is too thin for radius {largest} m; "
+                "build the bank with the EnvConfig's largest radius (`make_env` does)"
             )
         self.knowledge = make_knowledge_grid(bank, cfg)
         self.reward_fn = get_reward(cfg.reward, env=cfg, **cfg.reward_constants.overrides())
@@ -122,7 +126,8 @@ class NavEnv:
             map_id = jax.random.randint(k_map, (), 0, params.bank.num_maps)
         map_id = jnp.asarray(map_id, jnp.int32)
         pose, goal = sample_start_goal(k_spawn, params.bank, map_id, self.cfg.min_goal_distance)
-        return self.reset_to(k_scan, params, map_id, pose, goal)
+        obs, state = self.reset_to(k_scan, params, map_id, pose, goal)
+        return obs, state.replace(radius=self._draw_radius(k_spawn))
 
     def reset_to(
         self, key: jax.Array, params: EnvParams, map_id, pose, goal
@@ -142,9 +147,19 @@ class NavEnv:
             next_map_id=map_id,
             total_episodes=zero_i,
             command=self._zero_command(),
+            radius=None if self.cfg.radius_range is None else jnp.float32(self.cfg.radius),
         )
         state, _, _ = self._sense(key, state, params)
         return self.observe(state, params), state
+
+    def _draw_radius(self, key: jax.Array) -> jax.Array | None:
+        """A training episode's robot radius [] in metres, uniform in `radius_range` (drawn from
+        a key folded off the spawn key, so the spawn draws stay those of a fixed radius); None
+        without a range."""
+        if self.cfg.radius_range is None:
+            return None
+        lo, hi = self.cfg.radius_range
+        return jax.random.uniform(jax.random.fold_in(key, 1), (), jnp.float32, lo, hi)
 
     def _zero_command(self) -> jax.Array | None:
         """The `command` of a fresh state: zeros with actuation latency, else None."""
@@ -164,7 +179,7 @@ class NavEnv:
             ]
         ).astype(jnp.float32)
         args = (params.bank, state.map_id, state.pose)
-        tail = (state.goal, params.goal_radius, cfg, self.window)
+        tail = (state.goal, params.goal_radius, cfg, self.window, state.radius)
         if cfg.ideal_actuator:
             pose, collided, reached = move(*args, action, *tail)
             velocity = action
@@ -286,6 +301,7 @@ class NavEnv:
             known=self.knowledge.empty(),
             episodes_on_map=on_map.astype(jnp.int32),
             command=self._zero_command(),
+            radius=self._draw_radius(k_spawn),
         )
 
     def _next_global_map(self, key, state: EnvState, done, params: EnvParams) -> jax.Array:
@@ -355,7 +371,7 @@ def make_env(
     cfg = cfg or EnvConfig()
     bank = as_bank(
         maps,
-        radius=cfg.radius,
+        radius=cfg.largest_radius,
         spawn_margin=cfg.spawn_margin,
         min_goal_distance=cfg.min_goal_distance,
         **bank_kwargs,

@@ -86,7 +86,8 @@ def violations(env, params, state, obs, reward, info) -> jax.Array:
     xy = state.pose[:, :2]
     lo, size = bank.origin[state.map_id], bank.size_m[state.map_id]
     outside = jnp.sum(jnp.any((xy < lo) | (xy > lo + size), axis=-1), dtype=jnp.int32)
-    hit = jax.vmap(lambda m, p: collides(bank, m, p, env.cfg.radius, env.window))(state.map_id, xy)
+    radius = jnp.full(xy.shape[:1], env.cfg.radius) if state.radius is None else state.radius
+    hit = jax.vmap(lambda m, p, r: collides(bank, m, p, r, env.window))(state.map_id, xy, radius)
     return jnp.stack([nonfinite, out_of_range, outside, jnp.sum(hit, dtype=jnp.int32)])
 
 

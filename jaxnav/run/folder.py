@@ -164,6 +164,7 @@ ADDED_FIELDS: tuple[AddedField, ...] = (
         "a label only: the simulator's settings are in train.env, which format 1 recorded",
     ),
     AddedField("run.num_seeds", 1, "0.1.0", "one seed per run folder"),
+    AddedField("train.env.radius_range", None, "0.1.0", "every episode's robot had `radius`"),
 )
 """Fields added to config.json after run-folder format 1 first shipped, with the values that
 reproduce folders that lack them. A new config field needs an entry here (e.g.

@@ -20,9 +20,10 @@ def wrap_angle(a: jax.Array) -> jax.Array:
 
 
 def collides(
-    bank: MapBank, map_id: jax.Array, xy: jax.Array, radius: float, window: int
+    bank: MapBank, map_id: jax.Array, xy: jax.Array, radius: float | jax.Array, window: int
 ) -> jax.Array:
-    """True if a disc at `xy` [2] overlaps an occupied closed cell or the map's outside."""
+    """True if a disc of `radius` metres (a float or a traced [] array) at `xy` [2] overlaps an
+    occupied closed cell or the map's outside; `window` must cover the largest radius."""
     hp, wp = bank.grid_shape
     res = bank.resolution[map_id]
     rel = (xy - bank.grid_origin[map_id]) / res  # position in cells of the padded grid
@@ -47,12 +48,15 @@ def move(
     goal_radius: jax.Array,
     cfg: EnvConfig,
     window: int,
+    radius: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Integrate one control step; returns (pose [3], collided [], reached []).
 
     Explicit Euler sub-steps of control_dt / num_substeps; the robot stops at the first
     sub-step that collides or ends within `goal_radius` of the goal (collision checked first).
+    `radius`: the robot's radius in metres ([], traced), or None for `cfg.radius`.
     """
+    radius = cfg.radius if radius is None else radius
     n = cfg.num_substeps
     h = cfg.control_dt / n
     v, w = action[0], action[1]
@@ -63,7 +67,7 @@ def move(
         nxt = jnp.stack(
             [p[0] + v * jnp.cos(p[2]) * h, p[1] + v * jnp.sin(p[2]) * h, wrap_angle(p[2] + w * h)]
         )
-        hit = collides(bank, map_id, nxt[:2], cfg.radius, window)
+        hit = collides(bank, map_id, nxt[:2], radius, window)
         arrived = jnp.linalg.norm(nxt[:2] - goal) <= goal_radius
         p = jnp.where(moving, nxt, p)
         collided = collided | (moving & hit)
@@ -113,12 +117,15 @@ def move_profile(
     goal_radius: jax.Array,
     cfg: EnvConfig,
     window: int,
+    radius: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Integrate one control step at per-sub-step (v, omega) `velocities` [num_substeps, 2].
 
     Returns (pose [3], velocity [2] of the last sub-step driven, collided [], reached []); as in
-    `move`, the robot stops at the first sub-step that collides or reaches the goal.
+    `move`, the robot stops at the first sub-step that collides or reaches the goal (`radius`
+    as in `move`).
     """
+    radius = cfg.radius if radius is None else radius
     n = cfg.num_substeps
     h = cfg.control_dt / n
 
@@ -129,7 +136,7 @@ def move_profile(
         nxt = jnp.stack(
             [p[0] + v * jnp.cos(p[2]) * h, p[1] + v * jnp.sin(p[2]) * h, wrap_angle(p[2] + w * h)]
         )
-        hit = collides(bank, map_id, nxt[:2], cfg.radius, window)
+        hit = collides(bank, map_id, nxt[:2], radius, window)
         arrived = jnp.linalg.norm(nxt[:2] - goal) <= goal_radius
         p = jnp.where(moving, nxt, p)
         vel = jnp.where(moving, vw, vel)
