@@ -181,6 +181,14 @@ class EnvConfig:
     """Probability that a beam is dropped and reads `max_range` (only applied when a key is
     given), in [0, 1)."""
 
+    # --- the policy's memory ---
+    obs_history: int = 1
+    """Observations stacked into what the policy sees, newest first: the current one and the
+    `obs_history - 1` before it, `history_stride` control steps apart (an episode's first
+    observation fills the places before its start). 1 = the paper's single observation."""
+    history_stride: int = 1
+    """Control steps between two stacked observations (with `obs_history` > 1)."""
+
     def __post_init__(self) -> None:
         """Accept the reward constants as (name, value) pairs or a dict; validate every field."""
         if not isinstance(self.reward_constants, RewardConstants):
@@ -195,7 +203,14 @@ class EnvConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 errors.append(f"{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("num_beams", "beam_group", "max_steps", "map_switch_episodes"):
+        for name in (
+            "num_beams",
+            "beam_group",
+            "max_steps",
+            "map_switch_episodes",
+            "obs_history",
+            "history_stride",
+        ):
             if int(getattr(self, name)) < 1:
                 errors.append(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if self.num_beams % max(self.beam_group, 1):
@@ -255,9 +270,19 @@ class EnvConfig:
         return self.num_beams // self.beam_group
 
     @property
-    def obs_dim(self) -> int:
-        """Observation length: goal distance, bearing, v, omega, then the group minima (61)."""
+    def frame_dim(self) -> int:
+        """Length of one observation: goal distance, bearing, v, omega, the group minima (61)."""
         return 4 + self.num_groups
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of what the policy sees: `obs_history` observations (61 by default)."""
+        return self.frame_dim * self.obs_history
+
+    @property
+    def history_steps(self) -> int:
+        """Past observations a state keeps for the stack: (obs_history - 1) * history_stride."""
+        return (self.obs_history - 1) * self.history_stride
 
     @property
     def num_substeps(self) -> int:

@@ -23,6 +23,9 @@ Choices (see `Controller`):
   free space up to range_max and nothing about what lies further. -inf (closer than the sensor
   can measure) reads 0; NaN and finite readings below range_min (invalid, REP 117) read
   `nan_range` (default 0: an obstacle at contact, the side that cannot hide an obstacle).
+- memory: an actor trained with `--env.obs-history K` sees its last observations too; the
+  controller keeps them (one per `command` call, so call it once per period) and forgets them
+  when the goal changes or on `reset()`, as the simulator starts an episode.
 - arrival: within the trained goal radius (`goal_radius` metadata, else `EnvConfig`'s 0.5 m)
   the controller returns (0, 0), as the simulator ends the episode there.
 - a scanner that cannot show what the policy was trained on (range_max below R, or a field of
@@ -45,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from jaxnav.config import EnvConfig
-from jaxnav.policy_numpy import NumpyPolicy, PolicyFileError, resample_scan
+from jaxnav.policy_numpy import NumpyPolicy, ObservationStack, PolicyFileError, resample_scan
 
 DEFAULT_PERIOD_S: float = EnvConfig.__dataclass_fields__["control_dt"].default
 """Control period in seconds when the actor's metadata has no `control_dt` (EnvConfig's 0.5)."""
@@ -138,6 +141,9 @@ class Controller:
       contact; pass a large value to treat them as dropped beams, which read M);
     - `v_max` (m/s), `w_max` (rad/s), `max_range_m` (R), `fov_deg`, `num_beams`: what the
       policy was trained with; `last_command`: the last (v, omega) returned.
+    An actor that stacks past observations (`policy.spec.obs_history` > 1) gets them from the
+    controller's own record of its `command` calls, cleared when the goal changes and by
+    `reset()`.
     """
 
     policy: NumpyPolicy
@@ -148,6 +154,8 @@ class Controller:
     last_command: tuple[float, float] = field(init=False, default=(0.0, 0.0))
     _warned: set[str] = field(init=False, default_factory=set, repr=False)
     _checked: tuple | None = field(init=False, default=None, repr=False)
+    _stack: ObservationStack = field(init=False, repr=False)
+    _goal: tuple[float, float] | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self) -> None:
         """Read the period and goal radius from the policy's metadata (or the defaults)."""
@@ -162,6 +170,13 @@ class Controller:
             raise ValueError(f"goal_radius_m must be a finite value >= 0, got {self.goal_radius_m}")
         if not (math.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"control_dt metadata must be > 0 seconds, got {self.period_s}")
+        self._stack = self.policy.new_stack()
+
+    def reset(self) -> None:
+        """Start a new episode: forget the past observations and the last command."""
+        self._stack.reset()
+        self._goal = None
+        self.last_command = (0.0, 0.0)
 
     @classmethod
     def load(
@@ -267,7 +282,21 @@ class Controller:
         velocity: Sequence[float] | None,
         goal: Sequence[float],
     ) -> np.ndarray:
-        """The policy's observation [obs_dim] float32 for these inputs (see `command`)."""
+        """The policy's input [obs_dim] float32 for these inputs (see `command`), with the past
+        observations `command` recorded (this call records nothing)."""
+        frame = self._frame(scan, pose, velocity, goal)
+        if self._goal != _goal_key(goal):  # a new goal starts an episode: no past yet
+            return ObservationStack(self.policy.spec).stacked(frame)
+        return self._stack.stacked(frame)
+
+    def _frame(
+        self,
+        scan: Any,
+        pose: Sequence[float],
+        velocity: Sequence[float] | None,
+        goal: Sequence[float],
+    ) -> np.ndarray:
+        """This instant's observation [frame_dim] float32."""
         ranges = np.asarray(scan.ranges, dtype=np.float64)
         range_min = float(getattr(scan, "range_min", 0.0) or 0.0)
         if range_min > 0:  # REP 117: finite readings below range_min are invalid, like NaN
@@ -311,7 +340,10 @@ class Controller:
         Returns (0.0, 0.0) when the goal is within `goal_radius_m`.
         """
         self._warn_once(scan)
-        obs = self.observation(scan, pose, velocity, goal)
+        if self._goal != _goal_key(goal):
+            self._stack.reset()
+            self._goal = _goal_key(goal)
+        obs = self._stack.push(self._frame(scan, pose, velocity, goal))
         if self.arrived(pose, goal):
             out = (0.0, 0.0)
         else:
@@ -319,6 +351,11 @@ class Controller:
             out = (float(v), float(w))
         self.last_command = out
         return out
+
+
+def _goal_key(goal: Sequence[float]) -> tuple[float, float]:
+    """A goal (x m, y m) as a comparable pair."""
+    return (float(goal[0]), float(goal[1]))
 
 
 def _scalar(meta: dict[str, np.ndarray], key: str) -> float | None:

@@ -56,6 +56,9 @@ class EnvState:
     # [] metres, this episode's robot radius; None without `EnvConfig.radius_range` (every
     # robot then has `EnvConfig.radius`, and states keep their leaves and checkpoints).
     radius: jax.Array | None = None
+    # [history_steps, frame_dim] float32, the episode's past observations, newest first (the
+    # first one repeated before its start); None with `EnvConfig.obs_history` = 1.
+    history: jax.Array | None = None
 
 
 class NavEnv:
@@ -95,8 +98,33 @@ class NavEnv:
 
     # ------------------------------------------------------------------ observation
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
-        """The 61-value observation of §4 of docs/paper.md for a state (uses its stored scan)."""
+        """What the policy sees in a state [obs_dim]: the 61-value observation of §4 of
+        docs/paper.md (from its stored scan), then the stacked past ones (`obs_history`)."""
+        return self._stack(self._frame(state, params), state.history)
+
+    def _frame(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The state's own observation [frame_dim] (no history)."""
         return self._observe(state.pose, state.goal, state.velocity, state.lidar_min, params)
+
+    def _stack(self, frame: jax.Array, history: jax.Array | None) -> jax.Array:
+        """`frame` [frame_dim] then every `history_stride`-th past observation [obs_dim]."""
+        if history is None:
+            return frame
+        stride = self.cfg.history_stride
+        return jnp.concatenate([frame, history[stride - 1 :: stride].reshape(-1)])
+
+    def _first_history(self, state: EnvState, params: EnvParams) -> jax.Array | None:
+        """A fresh episode's history: its first observation in every place, or None."""
+        if not self.cfg.history_steps:
+            return None
+        shape = (self.cfg.history_steps, self.cfg.frame_dim)
+        return jnp.broadcast_to(self._frame(state, params), shape)
+
+    def _pushed_history(self, state: EnvState, params: EnvParams) -> jax.Array | None:
+        """The history after a step from `state`: its own observation joins at the front."""
+        if state.history is None:
+            return None
+        return jnp.concatenate([self._frame(state, params)[None], state.history[:-1]])
 
     def _observe(self, pose, goal, velocity, lidar_min, params) -> jax.Array:
         rng = self.cfg.max_range
@@ -150,6 +178,7 @@ class NavEnv:
             radius=None if self.cfg.radius_range is None else jnp.float32(self.cfg.radius),
         )
         state, _, _ = self._sense(key, state, params)
+        state = state.replace(history=self._first_history(state, params))
         return self.observe(state, params), state
 
     def _draw_radius(self, key: jax.Array) -> jax.Array | None:
@@ -228,7 +257,10 @@ class NavEnv:
         timed_out = (steps >= params.max_steps) & ~collided & ~reached
         done = collided | reached | timed_out
 
-        moved = state.replace(pose=pose, velocity=velocity, command=command, steps=steps)
+        history = self._pushed_history(state, params)
+        moved = state.replace(
+            pose=pose, velocity=velocity, command=command, steps=steps, history=history
+        )
         fresh = self._reset_state(k_reset, state, params)
         nxt = jax.tree_util.tree_map(lambda r, m: jnp.where(done, r, m), fresh, moved)
         nxt = nxt.replace(
@@ -236,6 +268,8 @@ class NavEnv:
             next_map_id=self._next_global_map(k_reset, state, done, params),
         )
         nxt, ranges, gain = self._sense(k_scan, nxt, params)
+        if history is not None:
+            nxt = nxt.replace(history=jnp.where(done, self._first_history(nxt, params), history))
 
         if cfg.exact_final_obs:
             final_ranges = self._scan(k_final, params, state.map_id, pose)
@@ -248,7 +282,9 @@ class NavEnv:
             final_ranges = jnp.where(
                 done, jnp.repeat(state.lidar_min * cfg.max_range, cfg.beam_group), ranges
             )
-        final_obs = self._observe(pose, state.goal, velocity, final_min, params)
+        final_obs = self._stack(
+            self._observe(pose, state.goal, velocity, final_min, params), history
+        )
         inputs = RewardInputs(
             distance=dist,
             prev_distance=prev_dist,

@@ -26,12 +26,24 @@ from jaxnav.types import Params
 HEADS = {"sac": "mean", "td3": "out"}
 """The actor head exported per algorithm (SAC's `log_std` head is not: the policy is greedy)."""
 
-OPTIONAL_KEYS = ("goal_radius", "control_dt", "robot_radius", "obs_description")
-"""Informational metadata also written (not required by the loader)."""
+OPTIONAL_KEYS = (
+    "goal_radius",
+    "control_dt",
+    "robot_radius",
+    "obs_description",
+    "obs_history",
+    "history_stride",
+)
+"""Metadata also written but not required by the loader (`obs_history` and `history_stride`
+read as 1 when absent)."""
 
 OBS_DESCRIPTION = (
     "[min(d,R)/R, bearing/pi, v/v_max, omega/w_max, group minima of range/R]; "
     "bearing = goal angle in the robot frame wrapped to (-pi, pi]"
+)
+HISTORY_DESCRIPTION = (
+    "; then the observations history_stride, 2 history_stride, ... control steps before, "
+    "obs_history in all, the episode's first one before its start"
 )
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -143,7 +155,11 @@ def export_arrays(
         goal_radius=f64(env_cfg.goal_radius),
         control_dt=f64(env_cfg.control_dt),
         robot_radius=f64(env_cfg.radius),
-        obs_description=np.asarray(OBS_DESCRIPTION),
+        obs_history=i64(env_cfg.obs_history),
+        history_stride=i64(env_cfg.history_stride),
+        obs_description=np.asarray(
+            OBS_DESCRIPTION + (HISTORY_DESCRIPTION if env_cfg.obs_history > 1 else "")
+        ),
     )
     arrays.update(_extra_arrays(extra_metadata or {}))
     return arrays
@@ -213,6 +229,8 @@ def exported_env_config(policy: Any, max_steps: int) -> EnvConfig:
         num_beams=spec.num_beams,
         beam_group=spec.beam_group,
         fov_deg=float(meta["fov_deg"]),
+        obs_history=spec.obs_history,
+        history_stride=spec.history_stride,
     )
     for key in ("goal_radius", "control_dt"):
         if key in meta and np.asarray(meta[key]).shape == ():

@@ -77,9 +77,11 @@ def make_config(reward: str | None = None, config: EnvConfig | None = None) -> E
 
 def spaces(cfg: EnvConfig) -> tuple[Box, Box]:
     """New (observation, action) spaces for one robot: obs [obs_dim] float32 in [0, 1] (bearing
-    and omega in [-1, 1]); action (v m/s, omega rad/s) within the config's bounds."""
-    low = np.zeros(cfg.obs_dim, np.float32)
-    low[[1, 3]] = -1.0  # bearing / pi and omega / w_max are signed
+    and omega of every stacked observation in [-1, 1]); action (v m/s, omega rad/s) within the
+    config's bounds."""
+    frame = np.zeros(cfg.frame_dim, np.float32)
+    frame[[1, 3]] = -1.0  # bearing / pi and omega / w_max are signed
+    low = np.tile(frame, cfg.obs_history)
     obs = Box(low, np.ones(cfg.obs_dim, np.float32), dtype=np.float32)
     act = Box(
         np.array([0.0, -cfg.w_max], np.float32),

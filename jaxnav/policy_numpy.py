@@ -17,7 +17,9 @@ File format (`np.savez`, plain arrays only, read with `allow_pickle=False`):
   int, `fov_deg` float, `beam_angles_rad` float [num_beams] (relative to the heading,
   counter-clockwise positive, rightmost first), `param_checksum` bytes (SHA-256 hex of the full
   JAX actor parameters, `jaxnav.export.param_checksum`), `weights_checksum` bytes (SHA-256 hex
-  of the exported layers, `weights_checksum`; verified on load); optional extras such as
+  of the exported layers, `weights_checksum`; verified on load); optional `obs_history` and
+  `history_stride` int (observations stacked into the input, `EnvConfig`'s fields of those
+  names; 1 and 1 when absent, the files written before them); optional extras such as
   `goal_radius`, `control_dt`, `robot_radius` land in `NumpyPolicy.metadata`.
 
 The policy: h = relu(h @ kernel + bias) through the hidden layers, z = h @ kernel + bias for the
@@ -26,6 +28,7 @@ head, then v = v_max sigmoid(z0), omega = w_max tanh(z1).
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import math
 import re
@@ -134,6 +137,8 @@ class ObservationSpec:
     head_divisors: np.ndarray  # [4] float64 (R, pi, v_max, w_max)
     v_max: float  # m/s
     w_max: float  # rad/s
+    obs_history: int = 1  # observations stacked into the input (EnvConfig.obs_history)
+    history_stride: int = 1  # control steps between two of them (EnvConfig.history_stride)
 
     @classmethod
     def default(cls) -> ObservationSpec:
@@ -160,9 +165,51 @@ class ObservationSpec:
         return self.num_beams // self.beam_group
 
     @property
-    def obs_dim(self) -> int:
-        """Observation length (61)."""
+    def frame_dim(self) -> int:
+        """Length of one observation (61): what `observation_from_scan` returns."""
         return 4 + self.num_groups
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of the policy's input: `obs_history` observations (61 for the paper's actor)."""
+        return self.frame_dim * self.obs_history
+
+
+class ObservationStack:
+    """The input of an actor that sees its past (`obs_history` > 1), built as the simulator
+    builds it: the newest observation first, then the ones `history_stride`, 2 `history_stride`,
+    ... control steps before it; an episode's first observation fills the places before its
+    start. `push` one observation per control step; `reset` when a new episode (goal) starts.
+    With `obs_history` = 1, `push` returns its observation unchanged."""
+
+    def __init__(self, spec: ObservationSpec) -> None:
+        self.spec = spec
+        steps = (spec.obs_history - 1) * spec.history_stride
+        self._past: collections.deque[np.ndarray] = collections.deque(maxlen=max(steps, 1))
+        self._steps = steps
+
+    def reset(self) -> None:
+        """Forget the past: the next observation starts an episode."""
+        self._past.clear()
+
+    def stacked(self, frame: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The input [obs_dim] float32 if `frame` [frame_dim] were pushed now (nothing stored)."""
+        frame = np.asarray(frame, np.float32)
+        if frame.shape != (self.spec.frame_dim,):
+            raise ValueError(f"an observation has shape [{self.spec.frame_dim}], got {frame.shape}")
+        if not self._steps:
+            return frame
+        past = list(self._past) or [frame]
+        stride = self.spec.history_stride
+        picks = [past[min(k * stride - 1, len(past) - 1)] for k in range(1, self.spec.obs_history)]
+        return np.concatenate([frame, *picks]).astype(np.float32)
+
+    def push(self, frame: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Store `frame` [frame_dim] as this control step's observation; the input [obs_dim]."""
+        obs = self.stacked(frame)
+        if self._steps:
+            self._past.appendleft(obs[: self.spec.frame_dim].copy())
+        return obs
 
 
 def resample_scan(
@@ -229,7 +276,8 @@ def observation_from_scan(
     nan_range: float = 0.0,
     spec: ObservationSpec | None = None,
 ) -> np.ndarray:
-    """The policy's observation [obs_dim] float32 from a ROS `sensor_msgs/LaserScan`-like scan.
+    """One observation [frame_dim] float32 (the policy's whole input unless it stacks past
+    ones: see `ObservationStack`) from a ROS `sensor_msgs/LaserScan`-like scan.
 
     - `ranges`, `angle_min`, `angle_increment`, `range_max`: the LaserScan fields (any beam count
       and angles, radians, counter-clockwise positive in the robot frame: the laser must sit at
@@ -445,10 +493,16 @@ class NumpyPolicy:
                 raise rd.fail(key, f"{want} (from v_max, w_max)", repr(got.tolist()))
         num_beams = rd.scalar("num_beams", "int", lambda n: n >= 1, "an int >= 1")
         group = rd.scalar("beam_group", "int", lambda n: n >= 1, "an int >= 1")
-        if num_beams % group or obs_dim != 4 + num_beams // group:
+        history = stride = 1
+        if "obs_history" in rd.arrays:
+            history = rd.scalar("obs_history", "int", lambda n: n >= 1, "an int >= 1")
+        if "history_stride" in rd.arrays:
+            stride = rd.scalar("history_stride", "int", lambda n: n >= 1, "an int >= 1")
+        if num_beams % group or obs_dim != history * (4 + num_beams // group):
             raise rd.fail(
                 "beam_group",
-                f"a divisor of num_beams ({num_beams}) with obs_dim ({obs_dim}) = 4 + beams/group",
+                f"a divisor of num_beams ({num_beams}) with obs_dim ({obs_dim}) = obs_history "
+                f"({history}) x (4 + beams/group)",
                 str(group),
             )
         rd.scalar("fov_deg", "float", lambda f: 0 < f <= 360, "a value in (0, 360]")
@@ -484,6 +538,8 @@ class NumpyPolicy:
             head_divisors=divisors.astype(np.float64),
             v_max=v_max,
             w_max=w_max,
+            obs_history=history,
+            history_stride=stride,
         )
         metadata = {k: v for k, v in rd.arrays.items() if not _LAYER_KEY.match(k)}
         return cls(layers, spec, algo, param_sum, metadata, path)
@@ -530,7 +586,8 @@ class NumpyPolicy:
         *,
         nan_range: float = 0.0,
     ) -> np.ndarray:
-        """`observation_from_scan` with this policy's beam layout and scaling."""
+        """`observation_from_scan` with this policy's beam layout and scaling: one observation
+        [frame_dim] (stack them with `new_stack()` when `spec.obs_history` > 1)."""
         return observation_from_scan(
             ranges,
             angle_min,
@@ -541,3 +598,7 @@ class NumpyPolicy:
             nan_range=nan_range,
             spec=self.spec,
         )
+
+    def new_stack(self) -> ObservationStack:
+        """An empty `ObservationStack` for this policy's `obs_history` and `history_stride`."""
+        return ObservationStack(self.spec)

@@ -81,7 +81,8 @@ def violations(env, params, state, obs, reward, info) -> jax.Array:
     values = (obs, reward, info["final_obs"], info["gain"], info["distance"])
     values += (state.pose, state.velocity)
     nonfinite = sum(jnp.sum(~jnp.isfinite(v), dtype=jnp.int32) for v in values)
-    lidar = obs[:, env.cfg.obs_dim - env.cfg.num_groups :]
+    frames = obs.reshape(obs.shape[0], env.cfg.obs_history, env.cfg.frame_dim)
+    lidar = frames[:, :, 4:]
     out_of_range = jnp.sum((lidar < 0.0) | (lidar > 1.0), dtype=jnp.int32)
     xy = state.pose[:, :2]
     lo, size = bank.origin[state.map_id], bank.size_m[state.map_id]
