@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-MAP_SCHEDULES = ("per-robot", "global")
+MAP_SCHEDULES = ("per-robot", "global", "cycle")
 ALGOS = ("sac", "td3")
 
 
@@ -144,7 +144,9 @@ class EnvConfig:
     map_schedule: str = "per-robot"
     """`per-robot`: each robot redraws its map after `map_switch_episodes` of its own episodes;
     `global`: every robot takes a newly drawn map each time the total episode count passes a
-    multiple of `map_switch_episodes` (handled by the batched wrapper)."""
+    multiple of `map_switch_episodes` (handled by the batched wrapper); `cycle`: as `global`,
+    but the maps take turns in the bank's order from a drawn first one, so that each map gets
+    its share of the blocks however few there are."""
     map_switch_episodes: int = 500
     """Episodes between map changes."""
 
@@ -263,6 +265,11 @@ class EnvConfig:
             errors.append(f"map_schedule must be one of {MAP_SCHEDULES}, got {self.map_schedule!r}")
         if errors:
             raise ConfigError("invalid EnvConfig: " + "; ".join(errors))
+
+    @property
+    def batch_schedule(self) -> bool:
+        """Whether the whole batch shares one map at a time (`global` or `cycle`)."""
+        return self.map_schedule in ("global", "cycle")
 
     @property
     def num_groups(self) -> int:

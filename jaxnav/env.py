@@ -319,7 +319,7 @@ class NavEnv:
         """The state a finished robot restarts from (its grid cleared, not yet scanned)."""
         k_map, k_spawn = jax.random.split(key)
         cfg = self.cfg
-        if cfg.map_schedule == "global":
+        if cfg.batch_schedule:
             map_id = state.next_map_id
             on_map = jnp.where(map_id == state.map_id, state.episodes_on_map + 1, 0)
         else:
@@ -341,14 +341,21 @@ class NavEnv:
         )
 
     def _next_global_map(self, key, state: EnvState, done, params: EnvParams) -> jax.Array:
-        """Map for later resets under the global schedule (a fresh draw when a block ends)."""
-        if self.cfg.map_schedule != "global":
+        """Map for later resets under a batch schedule (the next block's when a block ends)."""
+        if not self.cfg.batch_schedule:
             return state.next_map_id
         k = self.cfg.map_switch_episodes
         total = state.total_episodes + done.astype(jnp.int32)
         crossed = total // k > state.total_episodes // k
-        drawn = jax.random.randint(jax.random.fold_in(key, 1), (), 0, params.bank.num_maps)
+        drawn = self._block_map(jax.random.fold_in(key, 1), state.next_map_id, params)
         return jnp.where(crossed, drawn, state.next_map_id).astype(jnp.int32)
+
+    def _block_map(self, key: jax.Array, current: jax.Array, params: EnvParams) -> jax.Array:
+        """The map of the block after one on `current`: drawn uniformly (`global`) or the next
+        in the bank's order (`cycle`)."""
+        if self.cfg.map_schedule == "cycle":
+            return (current + 1) % params.bank.num_maps
+        return jax.random.randint(key, (), 0, params.bank.num_maps)
 
     # ------------------------------------------------------------------ batches
     def step_chunk(self, num_envs: int) -> int:
@@ -364,7 +371,7 @@ class NavEnv:
         """Reset `num_envs` robots (all on one drawn map under the global schedule)."""
         k_map, k_envs = jax.random.split(key)
         keys = jax.random.split(k_envs, num_envs)
-        if self.cfg.map_schedule == "global":
+        if self.cfg.batch_schedule:
             m = jax.random.randint(k_map, (), 0, params.bank.num_maps)
             ids = jnp.full((num_envs,), m, jnp.int32)
         else:
@@ -386,12 +393,12 @@ class NavEnv:
         else:
             out = jax.vmap(self.step, in_axes=(0, 0, 0, None))(keys, state, action, params)
         obs, nxt, reward, terminated, truncated, info = out
-        if self.cfg.map_schedule == "global":
+        if self.cfg.batch_schedule:
             done = info["success"] | info["collision"] | info["timeout"]
             before = state.total_episodes[0]
             total = before + jnp.sum(done, dtype=jnp.int32)
             k = self.cfg.map_switch_episodes
-            drawn = jax.random.randint(k_map, (), 0, params.bank.num_maps)
+            drawn = self._block_map(k_map, state.next_map_id[0], params)
             nxt_map = jnp.where(total // k > before // k, drawn, state.next_map_id[0])
             nxt = nxt.replace(
                 total_episodes=jnp.full_like(nxt.total_episodes, total),

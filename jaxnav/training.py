@@ -81,8 +81,8 @@ METRIC_NAMES = (
     "next_map",
 )
 """Per-iteration counters `run` returns besides the learner's losses (`map_episodes`: [M]
-episodes finished on each map of the bank; `next_map`: the map the `global` schedule starts
-new episodes on after the iteration)."""
+episodes finished on each map of the bank; `next_map`: the map the `global` or `cycle`
+schedule starts new episodes on after the iteration)."""
 
 
 @dataclass(frozen=True)

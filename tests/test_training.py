@@ -74,16 +74,18 @@ def test_bad_train_config_is_refused_before_compiling() -> None:
         TrainConfig(num_envs=0)
 
 
-def test_global_schedule_redraws_every_block_of_the_batchs_episodes() -> None:
-    """Under the `global` schedule every robot starts its next episode on the map drawn when
-    the batch's episode count last crossed a multiple of `map_switch_episodes`, and the
-    per-map episode counts add up to the episodes."""
+@pytest.mark.parametrize("schedule", ["global", "cycle"])
+def test_batch_schedules_redraw_every_block_of_the_batchs_episodes(schedule: str) -> None:
+    """Under the `global` and `cycle` schedules every robot starts its next episode on the map
+    chosen when the batch's episode count last crossed a multiple of `map_switch_episodes`
+    (under `cycle`, the next map of the bank each time), and the per-map episode counts add up
+    to the episodes."""
     from jaxnav.config import PRESETS
     from jaxnav.run.logs import map_columns, summarise_chunk
 
     maps = [room_with_boxes(6.0, 6.0, n_boxes=2, seed=s) for s in (3, 4, 5)]
     cfg = smoke_cfg("sac").replace(
-        env=EnvConfig(max_steps=20, map_schedule="global", map_switch_episodes=6)
+        env=EnvConfig(max_steps=20, map_schedule=schedule, map_switch_episodes=6)
     )
     trainer = make_train(cfg, maps=maps)
     runner = trainer.init(jax.random.PRNGKey(0))
@@ -99,6 +101,10 @@ def test_global_schedule_redraws_every_block_of_the_batchs_episodes() -> None:
     block = total // 6
     same_block = block[1:] == block[:-1]
     assert (m["next_map"][1:][same_block] == m["next_map"][:-1][same_block]).all()
+    if schedule == "cycle":  # each crossing moves to the next map; every map gets its turn
+        moved = m["next_map"][1:][~same_block]
+        np.testing.assert_array_equal(moved, (m["next_map"][:-1][~same_block] + 1) % 3)
+        assert (per_map.sum(axis=0) > 0).all()
     names = tuple(x.name for x in maps)  # all "room": the columns get the map's index
     assert map_columns(names) == ["episodes_room_0", "episodes_room_1", "episodes_room_2"]
     row = summarise_chunk(m, trainer.loss_names, runner, names)

@@ -539,12 +539,13 @@ def fewest_episodes(runner) -> int:
 
 
 def map_schedule_summary(cfg: TrainConfig, episodes: int) -> dict:
-    """How the run's maps were drawn: the schedule, its block length and, for the `global`
-    schedule, how many times the batch's episode count crossed a block (each crossing draws
-    the map anew, possibly the same one)."""
+    """How the run's maps were drawn: the schedule, its block length and, for the `global` and
+    `cycle` schedules, how many times the batch's episode count crossed a block (each crossing
+    draws the map anew under `global`, possibly the same one, and takes the next under
+    `cycle`)."""
     env = cfg.env
     out = {"schedule": env.map_schedule, "switch_episodes": env.map_switch_episodes}
-    if env.map_schedule == "global":
+    if env.batch_schedule:
         out["redraws"] = episodes // env.map_switch_episodes
     return out
 
