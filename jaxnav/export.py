@@ -248,4 +248,3 @@ def exported_env_config(policy: Any, max_steps: int) -> EnvConfig:
     if not np.allclose(spec.beam_angles, beam_angles(cfg.num_beams, cfg.fov_deg), atol=1e-6):
         raise ValueError("beam_angles_rad are not the simulator's even spread")
     return cfg
-

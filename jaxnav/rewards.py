@@ -211,9 +211,7 @@ def register_reward(
                 f"reward {name!r}: env field {key!r} must be an EnvConfig field and not also a "
                 "constant"
             )
-    _REGISTRY[name] = _Entry(
-        fn, bool(timeout_is_terminal), _freeze(constants), tuple(env_fields)
-    )
+    _REGISTRY[name] = _Entry(fn, bool(timeout_is_terminal), _freeze(constants), tuple(env_fields))
     return get_reward(name)
 
 

@@ -290,4 +290,3 @@ def test_procedural_slam_maps_add_the_artefacts_to_the_same_drawing(kind: str) -
     assert rough.occupied[:band].all() and rough.occupied[:, -band:].all()
     for radius in RADII:
         assert free_regions(rough, radius).max() == 1
-
