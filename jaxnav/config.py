@@ -149,6 +149,11 @@ class EnvConfig:
     its share of the blocks however few there are."""
     map_switch_episodes: int = 500
     """Episodes between map changes."""
+    map_switch_steps: int = 0
+    """With the `global` or `cycle` schedule, > 0 counts the blocks in transitions instead of
+    episodes: the batch's map changes after this many robot-steps summed over all robots, so
+    every map gets the same share of the training budget however long its episodes last (at
+    most one change per control step). 0: blocks of `map_switch_episodes` episodes."""
 
     # --- reward (§6) ---
     reward: str = "ours"
@@ -263,6 +268,13 @@ class EnvConfig:
                 object.__setattr__(self, "radius_range", (float(rng[0]), float(rng[1])))
         if self.map_schedule not in MAP_SCHEDULES:
             errors.append(f"map_schedule must be one of {MAP_SCHEDULES}, got {self.map_schedule!r}")
+        if int(self.map_switch_steps) < 0:
+            errors.append(f"map_switch_steps must be >= 0, got {self.map_switch_steps!r}")
+        elif self.map_switch_steps and self.map_schedule not in ("global", "cycle"):
+            errors.append(
+                "map_switch_steps counts the blocks of a batch schedule: it needs map_schedule "
+                f"'global' or 'cycle', got {self.map_schedule!r}"
+            )
         if errors:
             raise ConfigError("invalid EnvConfig: " + "; ".join(errors))
 

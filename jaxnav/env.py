@@ -59,6 +59,9 @@ class EnvState:
     # [history_steps, frame_dim] float32, the episode's past observations, newest first (the
     # first one repeated before its start); None with `EnvConfig.obs_history` = 1.
     history: jax.Array | None = None
+    # [] int32 transitions of the whole batch since its current map block began (from 0 up to
+    # `EnvConfig.map_switch_steps`); None when the blocks are counted in episodes.
+    block_steps: jax.Array | None = None
 
 
 class NavEnv:
@@ -176,6 +179,7 @@ class NavEnv:
             total_episodes=zero_i,
             command=self._zero_command(),
             radius=None if self.cfg.radius_range is None else jnp.float32(self.cfg.radius),
+            block_steps=zero_i if self.cfg.map_switch_steps else None,
         )
         state, _, _ = self._sense(key, state, params)
         state = state.replace(history=self._first_history(state, params))
@@ -263,9 +267,13 @@ class NavEnv:
         )
         fresh = self._reset_state(k_reset, state, params)
         nxt = jax.tree_util.tree_map(lambda r, m: jnp.where(done, r, m), fresh, moved)
+        next_map, block_steps = self._next_global_map(
+            jax.random.fold_in(k_reset, 1), state, done.astype(jnp.int32), 1, params
+        )
         nxt = nxt.replace(
             total_episodes=state.total_episodes + done.astype(jnp.int32),
-            next_map_id=self._next_global_map(k_reset, state, done, params),
+            next_map_id=next_map,
+            block_steps=block_steps,
         )
         nxt, ranges, gain = self._sense(k_scan, nxt, params)
         if history is not None:
@@ -340,15 +348,23 @@ class NavEnv:
             radius=self._draw_radius(k_spawn),
         )
 
-    def _next_global_map(self, key, state: EnvState, done, params: EnvParams) -> jax.Array:
-        """Map for later resets under a batch schedule (the next block's when a block ends)."""
-        if not self.cfg.batch_schedule:
-            return state.next_map_id
-        k = self.cfg.map_switch_episodes
-        total = state.total_episodes + done.astype(jnp.int32)
-        crossed = total // k > state.total_episodes // k
-        drawn = self._block_map(jax.random.fold_in(key, 1), state.next_map_id, params)
-        return jnp.where(crossed, drawn, state.next_map_id).astype(jnp.int32)
+    def _next_global_map(self, key, state: EnvState, finished, stepped, params: EnvParams):
+        """(map for later resets, block_steps after) once `finished` more episodes and
+        `stepped` more transitions are done under a batch schedule: the next block's map when
+        the block ends (counted in episodes, or in transitions with `map_switch_steps`)."""
+        cfg = self.cfg
+        if not cfg.batch_schedule:
+            return state.next_map_id, state.block_steps
+        block_steps = state.block_steps
+        if cfg.map_switch_steps:
+            total = block_steps + stepped
+            crossed = total >= cfg.map_switch_steps
+            block_steps = (total % cfg.map_switch_steps).astype(jnp.int32)
+        else:
+            k = cfg.map_switch_episodes
+            crossed = (state.total_episodes + finished) // k > state.total_episodes // k
+        drawn = self._block_map(key, state.next_map_id, params)
+        return jnp.where(crossed, drawn, state.next_map_id).astype(jnp.int32), block_steps
 
     def _block_map(self, key: jax.Array, current: jax.Array, params: EnvParams) -> jax.Array:
         """The map of the block after one on `current`: drawn uniformly (`global`) or the next
@@ -395,14 +411,15 @@ class NavEnv:
         obs, nxt, reward, terminated, truncated, info = out
         if self.cfg.batch_schedule:
             done = info["success"] | info["collision"] | info["timeout"]
-            before = state.total_episodes[0]
-            total = before + jnp.sum(done, dtype=jnp.int32)
-            k = self.cfg.map_switch_episodes
-            drawn = self._block_map(k_map, state.next_map_id[0], params)
-            nxt_map = jnp.where(total // k > before // k, drawn, state.next_map_id[0])
+            finished = jnp.sum(done, dtype=jnp.int32)
+            shared = jax.tree_util.tree_map(lambda x: x[0], state)
+            nxt_map, block_steps = self._next_global_map(k_map, shared, finished, num, params)
             nxt = nxt.replace(
-                total_episodes=jnp.full_like(nxt.total_episodes, total),
+                total_episodes=jnp.full_like(nxt.total_episodes, shared.total_episodes + finished),
                 next_map_id=jnp.full_like(nxt.next_map_id, nxt_map),
+                block_steps=None
+                if block_steps is None
+                else jnp.full_like(nxt.block_steps, block_steps),
             )
         return obs, nxt, reward, terminated, truncated, info
 

@@ -154,7 +154,11 @@ class Robots:
         out = jax.tree_util.tree_map(pick, held, moved)
         kept = jax.tree_util.tree_map(pick, state, nxt)
         # The global schedule's shared counters come from the step for every robot.
-        nxt = kept.replace(total_episodes=nxt.total_episodes, next_map_id=nxt.next_map_id)
+        nxt = kept.replace(
+            total_episodes=nxt.total_episodes,
+            next_map_id=nxt.next_map_id,
+            block_steps=nxt.block_steps,
+        )
         return key, nxt, out
 
     def _scan_fn(self, map_id, pose):

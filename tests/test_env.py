@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from jaxnav import EnvConfig, make_env, reward_constants
+from jaxnav.config import ConfigError
 from jaxnav.mapgen import room_with_boxes
 from jaxnav.maps import Map
 from jaxnav.reference import RefRobot
@@ -194,6 +195,32 @@ def test_global_schedule_switches_every_robot_together() -> None:
         seen.append(int(ids[0]))
     assert int(state.total_episodes[0]) == 48
     assert len(set(seen)) > 1
+
+
+def test_blocks_counted_in_transitions_change_the_map_while_episodes_go_on() -> None:
+    """With `map_switch_steps`, the batch's map changes after that many robot-steps even when
+    no episode ends (a block of timeouts no longer holds the batch for its whole length), and
+    a robot that resets then starts on the new block's map."""
+    maps = [room_with_boxes(6.0, 6.0, 2, seed=s) for s in range(4)]
+    cfg = CFG.replace(max_steps=6, map_schedule="cycle", map_switch_steps=8)
+    env, params = make_env(maps, cfg)
+    _, state = jax.jit(env.batch_reset, static_argnums=2)(jax.random.PRNGKey(0), params, 4)
+    first = int(state.map_id[0])
+    step = jax.jit(env.batch_step)
+    nexts, counts, ended = [], [], []
+    for t in range(6):  # standing still: no episode ends before the timeout at step 6
+        _, state, _, _, _, info = step(jax.random.PRNGKey(t), state, jnp.zeros((4, 2)), params)
+        nexts.append(int(state.next_map_id[0]))
+        counts.append(int(state.block_steps[0]))
+        ended.append(bool(np.asarray(info["timeout"]).any()))
+        assert len(set(np.asarray(state.next_map_id).tolist())) == 1
+    assert ended == [False] * 5 + [True]
+    assert counts == [4, 0, 4, 0, 4, 0]  # 4 transitions a step, blocks of 8
+    assert nexts == [(first + b) % 4 for b in (0, 1, 1, 2, 2, 3)]
+    # The timed-out robots restart on the map their step began with as the next one.
+    assert np.asarray(state.map_id).tolist() == [(first + 2) % 4] * 4
+    with pytest.raises(ConfigError, match="map_switch_steps"):
+        CFG.replace(map_switch_steps=8)  # the per-robot schedule has no shared block
 
 
 def test_rollout_stays_finite_and_inside_the_map(env_params, room) -> None:

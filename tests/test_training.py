@@ -114,6 +114,25 @@ def test_batch_schedules_redraw_every_block_of_the_batchs_episodes(schedule: str
         assert PRESETS[name].train.env.map_schedule == "global", name
 
 
+def test_the_summary_counts_redraws_in_the_schedules_unit() -> None:
+    from jaxnav.run.loop import map_schedule_summary
+
+    def summary(**env):
+        return map_schedule_summary(smoke_cfg("sac").replace(env=EnvConfig(**env)), 1234, 90_000)
+
+    assert summary(map_schedule="global", map_switch_episodes=500) == {
+        "schedule": "global",
+        "switch_episodes": 500,
+        "redraws": 2,
+    }
+    assert summary(map_schedule="cycle", map_switch_steps=20_000) == {
+        "schedule": "cycle",
+        "switch_steps": 20_000,
+        "redraws": 4,
+    }
+    assert "redraws" not in summary(map_schedule="per-robot")
+
+
 def test_seed_batch_matches_each_seed_trained_alone(room) -> None:
     """`make_train(num_seeds=K)`: seed k of the batch is the run `init(PRNGKey(k))` alone makes,
     bit for bit until the first gradient update (env, replay, exploration), then within float32

@@ -538,15 +538,20 @@ def fewest_episodes(runner) -> int:
     return int(np.min(np.asarray(runner.episodes)))
 
 
-def map_schedule_summary(cfg: TrainConfig, episodes: int) -> dict:
+def map_schedule_summary(cfg: TrainConfig, episodes: int, env_steps: int) -> dict:
     """How the run's maps were drawn: the schedule, its block length and, for the `global` and
-    `cycle` schedules, how many times the batch's episode count crossed a block (each crossing
-    draws the map anew under `global`, possibly the same one, and takes the next under
-    `cycle`)."""
+    `cycle` schedules, how many times the batch's count (episodes, or transitions with
+    `map_switch_steps`) crossed a block (each crossing draws the map anew under `global`,
+    possibly the same one, and takes the next under `cycle`)."""
     env = cfg.env
     out = {"schedule": env.map_schedule, "switch_episodes": env.map_switch_episodes}
+    if env.map_switch_steps:
+        out = {"schedule": env.map_schedule, "switch_steps": env.map_switch_steps}
     if env.batch_schedule:
-        out["redraws"] = episodes // env.map_switch_episodes
+        if env.map_switch_steps:
+            out["redraws"] = env_steps // env.map_switch_steps
+        else:
+            out["redraws"] = episodes // env.map_switch_episodes
     return out
 
 
@@ -591,7 +596,7 @@ def finish(
         "env_steps": int(runner.env_steps),
         "episodes": int(runner.episodes),
         "episodes_per_map": episodes_per_map(run_dir / "metrics.csv", trainer.env.bank.names),
-        "map_schedule": map_schedule_summary(cfg, int(runner.episodes)),
+        "map_schedule": map_schedule_summary(cfg, int(runner.episodes), int(runner.env_steps)),
         "compile_s": None if compile_s is None else round(compile_s, 2),
     }
     write_json_atomic(run_dir / "summary.json", summary)
