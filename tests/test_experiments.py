@@ -208,7 +208,30 @@ def test_pooled_intervals_over_pairs_are_wider_and_can_overturn_a_mark():
     assert plo < lo < ours["success_rate"] < hi < phi
     s = tables.compare({"sac-hu": other, "sac-ours": ours}, "sac-ours")
     assert s["significant"] and s["overlap_pairs"] and not s["significant_over_pairs"]
-    assert "over pairs: overlap" in tables._sig_text(s)
+    assert s["levels"]["0.95"] == {"trials": True, "pairs": False}
+    assert tables._sig_text(s) == (
+        f"ours above SAC-Hu: significant at {99 if s['levels']['0.99']['trials'] else 95} % "
+        "over trials, not significant over pairs"
+    )
+
+
+def test_significance_is_marked_at_the_strictest_level_whose_intervals_part():
+    """65 % against 50 % of 200 trials: the 95 % intervals are disjoint, the 99 % ones are
+    not; 70 % against 50 %: disjoint at both."""
+    other = tables.pooled([{**_rec(100, 200), "success_rate": 0.5}])
+    for k, text in ((130, "significant at 95 %"), (140, "significant at 99 %")):
+        ours = tables.pooled([{**_rec(k, 200), "success_rate": k / 200}])
+        s = tables.compare({"sac-hu": other, "sac-ours": ours}, "sac-ours")
+        assert tables._sig_text(s) == f"ours above SAC-Hu: {text} over trials"
+    near = tables.pooled([{**_rec(110, 200), "success_rate": 0.55}])
+    s = tables.compare({"sac-hu": near, "sac-ours": other}, "sac-ours")
+    assert tables._sig_text(s) == "ours below SAC-Hu: not significant over trials"
+
+
+def test_a_cell_shows_the_seeds_range_and_the_papers_number():
+    cell = tables.pooled([{**_rec(k, 500), "success_rate": k / 500} for k in (300, 400, 450)])
+    assert tables._cell(cell, False, 86.4) == "76.7 % [74.4, 78.8]; seeds 60.0–90.0; paper 86.4"
+    assert tables._cell(None, False, 57.2) == "–; paper 57.2"
 
 
 def test_train_state_and_eval_done(tmp_path):

@@ -74,33 +74,51 @@ def pooled(records: Sequence[dict]) -> dict | None:
     }
 
 
+SIGNIFICANCE_LEVELS = ("0.95", "0.99")
+"""The confidence levels at which tables.md marks a difference (the paper states both)."""
+
+
+def _disjoint(a: dict | None, b: dict | None, key: str, level: str) -> bool | None:
+    """Whether the `key` intervals (`ci` or `pair_ci`) of two cells at `level` are disjoint
+    (None when either lacks them)."""
+    if not (a and b and a.get(key) and b.get(key)):
+        return None
+    lo, hi = a[key][level]
+    olo, ohi = b[key][level]
+    return not (lo <= ohi and olo <= hi)
+
+
 def compare(cells: dict[str, dict | None], ours: str) -> dict | None:
-    """Ours against the best other column (by success rate): do their 95 % intervals overlap?"""
+    """Ours against the best other column (by success rate): are their intervals disjoint, at
+    `CI_LEVEL` (`overlap`, `significant`) and at each of `SIGNIFICANCE_LEVELS` (`levels`), over
+    the trials and over the start/goal pairs?"""
     mine = cells.get(ours)
     others = {k: v for k, v in cells.items() if k != ours and v is not None}
     if mine is None or not others:
         return None
     best = max(others, key=lambda k: (others[k]["success_rate"], k))
-    lo, hi = mine["ci"][CI_LEVEL]
-    olo, ohi = others[best]["ci"][CI_LEVEL]
-    overlap = lo <= ohi and olo <= hi
-    overlap_pairs = None
-    if mine.get("pair_ci") and others[best].get("pair_ci"):
-        plo, phi = mine["pair_ci"][CI_LEVEL]
-        qlo, qhi = others[best]["pair_ci"][CI_LEVEL]
-        overlap_pairs = plo <= qhi and qlo <= phi
+    other = others[best]
+    overlap = not _disjoint(mine, other, "ci", CI_LEVEL)
+    pairs = _disjoint(mine, other, "pair_ci", CI_LEVEL)
     return {
         "ours": ours,
         "next_best": best,
         "ours_rate": mine["success_rate"],
-        "next_best_rate": others[best]["success_rate"],
-        "ours_ci": [lo, hi],
-        "next_best_ci": [olo, ohi],
+        "next_best_rate": other["success_rate"],
+        "ours_ci": mine["ci"][CI_LEVEL],
+        "next_best_ci": other["ci"][CI_LEVEL],
         "overlap": overlap,
         "significant": not overlap,
-        "overlap_pairs": overlap_pairs,
-        "significant_over_pairs": None if overlap_pairs is None else not overlap_pairs,
-        "ours_better": mine["success_rate"] > others[best]["success_rate"],
+        "overlap_pairs": None if pairs is None else not pairs,
+        "significant_over_pairs": pairs,
+        "levels": {
+            lvl: {
+                "trials": _disjoint(mine, other, "ci", lvl),
+                "pairs": _disjoint(mine, other, "pair_ci", lvl),
+            }
+            for lvl in SIGNIFICANCE_LEVELS
+        },
+        "ours_better": mine["success_rate"] > other["success_rate"],
     }
 
 
@@ -247,23 +265,51 @@ def _label(col: str) -> str:
     return f"{_algo_label(algo)}-{'Ours' if reward == 'ours' else reward.capitalize()}"
 
 
-def _cell(c: dict | None, bold: bool) -> str:
+def _cell(c: dict | None, bold: bool, paper: float | None = None) -> str:
+    """A table cell: pooled success with its interval, the seeds' range and the paper's."""
     if c is None:
-        return "–"
+        return "–" if paper is None else f"–; paper {paper:.1f}"
     lo, hi = c["ci"][CI_LEVEL]
     text = f"{100 * c['success_rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
-    return f"**{text}**" if bold else text
+    text = f"**{text}**" if bold else text
+    seeds = c.get("per_seed") or []
+    if len(seeds) > 1:
+        text += f"; seeds {100 * min(seeds):.1f}–{100 * max(seeds):.1f}"
+    if paper is not None:
+        text += f"; paper {paper:.1f}"
+    return text
+
+
+def _level_text(marks: dict, unit: str) -> str:
+    """`significant at 99 %` (the strictest level whose intervals are disjoint), `not
+    significant`, or "" without intervals over `unit`."""
+    got = [lvl for lvl in SIGNIFICANCE_LEVELS if marks[lvl][unit]]
+    if any(marks[lvl][unit] is None for lvl in SIGNIFICANCE_LEVELS):
+        return ""
+    if not got:
+        return "not significant"
+    strictest = max(got, key=float)
+    return f"significant at {round(float(strictest) * 100)} %"
 
 
 def _sig_text(s: dict | None) -> str:
     if s is None:
         return "–"
-    rel = "higher" if s["ours_better"] else "not higher"
-    pairs = s.get("overlap_pairs")
-    over_pairs = "" if pairs is None else f"; over pairs: {'overlap' if pairs else 'disjoint'}"
-    if s["overlap"]:
-        return f"overlaps {_label(s['next_best'])} (not significant{over_pairs})"
-    return f"disjoint from {_label(s['next_best'])}: ours {rel} (significant{over_pairs})"
+    rel = "above" if s["ours_better"] else "below"
+    levels = s.get("levels")
+    if levels is None:  # a results.json written before the levels existed
+        return f"ours {rel} {_label(s['next_best'])}"
+    parts = [f"{_level_text(levels, 'trials')} over trials"]
+    if _level_text(levels, "pairs"):
+        parts.append(f"{_level_text(levels, 'pairs')} over pairs")
+    return f"ours {rel} {_label(s['next_best'])}: " + ", ".join(parts)
+
+
+def _paper_value(row: dict, col: str) -> float | None:
+    """The paper's number for a column of a row (the SAC one for the `sac_delayed` variant)."""
+    algo, reward = col.split("-", 1)
+    key = f"{'sac' if algo == 'sac_delayed' else algo}-{reward}"
+    return row["paper"].get(key)
 
 
 def _overrides(budget: dict) -> str:
@@ -289,10 +335,11 @@ def markdown(doc: dict) -> str:
         f"preset `{b['preset']}` with {_overrides(b)}, map schedule "
         f"`{b['map_schedule']}`, maps {', '.join(TRAIN_MAPS)}. Bold: the best of a row. "
         '"Ours vs next best": whether ours\' interval overlaps that of the best other column '
-        "(disjoint intervals = a significant difference), over the trials as the paper counts "
-        "them and over the start/goal pairs (a deterministic policy's trials of one pair nearly "
-        "always end alike, so the pairs of all seeds are the independent samples; "
-        "`results.json` has both intervals).",
+        "(disjoint intervals = a significant difference) at 95 % and at 99 %, over the trials "
+        "as the paper counts them and over the start/goal pairs (a deterministic policy's "
+        "trials of one pair nearly always end alike, so the pairs of all seeds are the "
+        "independent samples; `results.json` has both intervals). Each cell: the pooled rate "
+        "and interval, the lowest and highest seed, and the paper's number.",
         "",
         f"Generated {doc['generated']} (commit {doc['provenance'].get('commit') or 'unknown'}).",
     ]
@@ -300,7 +347,6 @@ def markdown(doc: dict) -> str:
         lines += ["", "**Tiny scale: a smoke test of the pipeline; the numbers mean nothing.**"]
     for t in doc["tables"]:
         cols = t["columns"]
-        paper_cols = list(t["rows"][0]["paper"]) if t["rows"] else []
         lines += ["", f"## Table {t['number']}: {t['title']}", ""]
         head = " | ".join(map(_label, cols))
         lines += [
@@ -311,21 +357,14 @@ def markdown(doc: dict) -> str:
             got = row["cells"]
             top = max((c["success_rate"] for c in got.values() if c is not None), default=None)
             cells = " | ".join(
-                _cell(got[c], got[c] is not None and got[c]["success_rate"] == top) for c in cols
+                _cell(
+                    got[c],
+                    got[c] is not None and got[c]["success_rate"] == top,
+                    _paper_value(row, c),
+                )
+                for c in cols
             )
             lines.append(f"| {row['label']} | {cells} | {_sig_text(row['significance'])} |")
-        if t["number"] == "5b":
-            continue
-        lines += ["", f"Paper (Table {t['number']}, success %):", ""]
-        lines.append("| Scenario/Method | " + " | ".join(map(_label, paper_cols)) + " |")
-        lines.append("|---|" + "---|" * len(paper_cols))
-        for row in t["rows"]:
-            vals = list(row["paper"].values())
-            lines.append(
-                f"| {row['label']} | "
-                + " | ".join(f"**{v:.1f}**" if v == max(vals) else f"{v:.1f}" for v in vals)
-                + " |"
-            )
     failed = {k: v for k, v in doc["log"].items() if v.get("errors")}
     if failed:
         lines += ["", "## Failures", ""]
