@@ -129,3 +129,18 @@ def test_without_tensorboardx_the_run_says_how_to_turn_it_on(tmp_path, monkeypat
         "'jaxnav[tb]' turns it on; metrics.csv has the same numbers)"
     ]
     assert not (tmp_path / "tb").exists()
+
+
+def test_a_resumed_logs_wall_clock_carries_on_from_the_kept_rows(tmp_path) -> None:
+    """timing.csv counts the seconds of every sitting: after a resume that keeps 2 rows, the
+    new rows add their own seconds to the second row's, and the dropped row is gone."""
+    from jaxnav.run.logs import MetricsLog
+
+    first = MetricsLog(tmp_path, ["iteration"])
+    for it, wall in ((10, 5.0), (20, 9.5), (30, 14.0)):
+        first.append({"iteration": it}, wall)
+    resumed = MetricsLog(tmp_path, ["iteration"], keep_rows=2)
+    resumed.append({"iteration": 30}, 1.25)
+    timing = (tmp_path / "timing.csv").read_text().split()
+    assert timing == ["iteration,wall_s", "10,5.000", "20,9.500", "30,10.750"]
+    assert MetricsLog(tmp_path / "new", ["iteration"]).wall_offset_s == 0.0

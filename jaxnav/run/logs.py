@@ -30,7 +30,9 @@ class MetricsLog:
     """Appends rows to RUN/metrics.csv (deterministic) and RUN/timing.csv (wall-clock).
 
     `keep_rows`: rows to keep from an earlier process (a resumed run keeps the rows its checkpoint
-    counted and drops later ones, which the resumed run writes again).
+    counted and drops later ones, which the resumed run writes again). timing.csv's `wall_s`
+    then carries on from the last kept row, so it counts the seconds of every sitting (the
+    time between sittings excluded).
     """
 
     def __init__(self, run_dir: Path, columns: list[str], keep_rows: int | None = None):
@@ -38,6 +40,7 @@ class MetricsLog:
         self.timing_path = run_dir / "timing.csv"
         self.columns = columns
         self.rows = 0
+        self.wall_offset_s = 0.0  # wall_s of the last kept timing row
         for path, cols in ((self.path, columns), (self.timing_path, ["iteration", "wall_s"])):
             existing = []
             if keep_rows is not None and path.exists():
@@ -52,14 +55,24 @@ class MetricsLog:
             write_text_atomic(path, _csv_text([cols, *existing]))
             if path == self.path:
                 self.rows = len(existing)
+            elif existing:
+                self.wall_offset_s = _float_or_zero(existing[-1][-1])
 
     def append(self, row: dict, wall_s: float) -> None:
         """Write one metrics row and its timing row."""
         with self.path.open("a", newline="") as f:
             csv.writer(f).writerow([_fmt(row.get(c)) for c in self.columns])
         with self.timing_path.open("a", newline="") as f:
-            csv.writer(f).writerow([row["iteration"], f"{wall_s:.3f}"])
+            csv.writer(f).writerow([row["iteration"], f"{self.wall_offset_s + wall_s:.3f}"])
         self.rows += 1
+
+
+def _float_or_zero(text: str) -> float:
+    """A timing cell as a float (0 for an empty or broken one: only the offset is lost)."""
+    try:
+        return float(text)
+    except ValueError:
+        return 0.0
 
 
 def _fmt(value) -> str:
