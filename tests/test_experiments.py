@@ -307,6 +307,24 @@ def test_scales_table():
     )
 
 
+def test_the_sweep_trains_in_the_papers_simulator_whatever_its_presets_env(tmp_path, monkeypatch):
+    """A `default` preset with stacked observations and a radius range must not change the
+    quick sweep: its combinations take the `paper` preset's env (with the scale's schedule)."""
+    import dataclasses
+
+    from jaxnav.config import PRESETS
+
+    default = PRESETS["default"]
+    changed = default.train.env.replace(obs_history=3, radius_range=(0.15, 0.3))
+    monkeypatch.setitem(
+        PRESETS, "default", dataclasses.replace(default, train=default.train.replace(env=changed))
+    )
+    for name, scale in ex.SCALES.items():
+        cfg, _ = protocol.train_configs(protocol.Combo("sac", "hu", 0, tmp_path), scale)
+        paper = PRESETS["paper"].train.env
+        assert cfg.env == paper.replace(reward="hu", map_schedule=scale.map_schedule), name
+
+
 def test_the_paper_variant_delays_td3_only_and_sac_delayed_is_labelled(tmp_path):
     """The paper's protocol: TD3 trains with the delayed terminal reward over 10 steps and SAC
     without; the extra `sac_delayed` variant is SAC with it, in folders and columns of its own."""

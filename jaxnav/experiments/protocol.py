@@ -171,9 +171,12 @@ def combos(out: Path, algos, rewards, seeds, variants=VARIANTS) -> list[Combo]:
 def train_configs(combo: Combo, scale: Scale) -> tuple[TrainConfig, RunConfig]:
     """The configs a combination trains with: the scale's preset, the combination's algorithm,
     reward and seed, the delayed terminal reward over DELAYED_HORIZON steps where the variant
-    has it, the three training maps, and the scale's budget and logging."""
+    has it, the three training maps, and the scale's budget and logging. The simulator is the
+    `paper` preset's whatever the scale's preset (with the scale's map schedule), so that the
+    options a preset adds for its own ends (stacked observations, radius ranges, other
+    schedules) never reach the paper's protocol."""
     preset = PRESETS[scale.preset]
-    env = preset.train.env.replace(reward=combo.reward, map_schedule=scale.map_schedule)
+    env = PRESETS["paper"].train.env.replace(reward=combo.reward, map_schedule=scale.map_schedule)
     agent = preset.train.agent.replace(algo=combo.algo, **scale.agent)
     cfg = preset.train.replace(
         env=env,
