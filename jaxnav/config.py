@@ -270,7 +270,7 @@ class EnvConfig:
             errors.append(f"map_schedule must be one of {MAP_SCHEDULES}, got {self.map_schedule!r}")
         if int(self.map_switch_steps) < 0:
             errors.append(f"map_switch_steps must be >= 0, got {self.map_switch_steps!r}")
-        elif self.map_switch_steps and self.map_schedule not in ("global", "cycle"):
+        elif self.map_switch_steps and not self.batch_schedule:
             errors.append(
                 "map_switch_steps counts the blocks of a batch schedule: it needs map_schedule "
                 f"'global' or 'cycle', got {self.map_schedule!r}"

@@ -544,14 +544,16 @@ def map_schedule_summary(cfg: TrainConfig, episodes: int, env_steps: int) -> dic
     `map_switch_steps`) crossed a block (each crossing draws the map anew under `global`,
     possibly the same one, and takes the next under `cycle`)."""
     env = cfg.env
+    if env.map_switch_steps:  # only with a batch schedule (EnvConfig checks)
+        redraws = env_steps // env.map_switch_steps
+        return {
+            "schedule": env.map_schedule,
+            "switch_steps": env.map_switch_steps,
+            "redraws": redraws,
+        }
     out = {"schedule": env.map_schedule, "switch_episodes": env.map_switch_episodes}
-    if env.map_switch_steps:
-        out = {"schedule": env.map_schedule, "switch_steps": env.map_switch_steps}
     if env.batch_schedule:
-        if env.map_switch_steps:
-            out["redraws"] = env_steps // env.map_switch_steps
-        else:
-            out["redraws"] = episodes // env.map_switch_episodes
+        out["redraws"] = episodes // env.map_switch_episodes
     return out
 
 
