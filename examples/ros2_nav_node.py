@@ -16,7 +16,8 @@ Needs ROS 2 (rclpy, sensor_msgs, nav_msgs, geometry_msgs) and NumPy; no JAX. Cop
 Parameters: `actor` (a path, or `default` for the policy shipped with jaxnav), `goal_x`,
 `goal_y` (metres, odometry frame; NaN = wait for a goal message), `scan_topic` (/scan),
 `odom_topic` (/odom), `goal_topic` (/goal_pose, a geometry_msgs/PoseStamped in the odometry
-frame), `cmd_topic` (/cmd_vel). The laser must sit at
+frame), `cmd_topic` (/cmd_vel), `robot_radius` (metres; 0 = the radius the actor was
+evaluated with; used by actors trained with `--env.obs-clearance`). The laser must sit at
 the robot's centre facing forward (or its scan be transformed so first).
 """
 
@@ -48,8 +49,9 @@ class NavNode(Node):
         odom_topic = self.declare_parameter("odom_topic", "/odom").value
         goal_topic = self.declare_parameter("goal_topic", "/goal_pose").value
         cmd_topic = self.declare_parameter("cmd_topic", "/cmd_vel").value
+        robot_radius = self.declare_parameter("robot_radius", 0.0).value
 
-        self.controller = Controller.load(actor)
+        self.controller = Controller.load(actor, robot_radius_m=robot_radius or None)
         self.goal = None if math.isnan(goal_x) or math.isnan(goal_y) else (goal_x, goal_y)
         self.scan = None
         self.odom = None

@@ -114,6 +114,11 @@ class EnvConfig:
     """Half-width in metres of the uniform per-beam noise (only applied when a key is given)."""
     beam_group: int = 12
     """Consecutive beams whose minimum forms one observation value (684 / 12 = 57)."""
+    obs_clearance: bool = False
+    """If True the policy sees each group's minimum range less the robot's radius, clipped at
+    0 (the clearance left along the beam), over `max_range`, instead of the range itself: a
+    robot of another size sees its own margin (the episode's radius with `radius_range`;
+    `jaxnav.deploy.Controller(robot_radius=...)` on a robot). Rewards still read the ranges."""
     lidar_schedule: tuple[tuple[int, float], ...] = (
         (16, 1.0),
         (8, 0.25),

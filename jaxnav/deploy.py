@@ -41,14 +41,21 @@ import math
 import sys
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from jaxnav.config import EnvConfig
-from jaxnav.policy_numpy import NumpyPolicy, ObservationStack, PolicyFileError, resample_scan
+from jaxnav.policy_numpy import (
+    NumpyPolicy,
+    ObservationSpec,
+    ObservationStack,
+    PolicyFileError,
+    observation_from_scan,
+    resample_scan,
+)
 
 DEFAULT_PERIOD_S: float = EnvConfig.__dataclass_fields__["control_dt"].default
 """Control period in seconds when the actor's metadata has no `control_dt` (EnvConfig's 0.5)."""
@@ -139,6 +146,10 @@ class Controller:
       metadata, else 0.5, unless given);
     - `nan_range`: metres fed for NaN and below-range_min readings (default 0: an obstacle at
       contact; pass a large value to treat them as dropped beams, which read M);
+    - `robot_radius_m`: this robot's radius in metres, for an actor trained on clearances
+      (`EnvConfig.obs_clearance`: it sees each range less the robot's radius); None = the
+      radius it was evaluated with (`robot_radius` metadata). No effect on other actors;
+    - `spec`: the observation layout used (the policy's, with `robot_radius_m` applied);
     - `v_max` (m/s), `w_max` (rad/s), `max_range_m` (R), `fov_deg`, `num_beams`: what the
       policy was trained with; `last_command`: the last (v, omega) returned.
     An actor that stacks past observations (`policy.spec.obs_history` > 1) gets them from the
@@ -149,6 +160,8 @@ class Controller:
     policy: NumpyPolicy
     goal_radius_m: float | None = None
     nan_range: float = 0.0
+    robot_radius_m: float | None = None
+    spec: ObservationSpec = field(init=False)
     period_s: float = field(init=False)
     period_from_metadata: bool = field(init=False)
     last_command: tuple[float, float] = field(init=False, default=(0.0, 0.0))
@@ -170,6 +183,12 @@ class Controller:
             raise ValueError(f"goal_radius_m must be a finite value >= 0, got {self.goal_radius_m}")
         if not (math.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"control_dt metadata must be > 0 seconds, got {self.period_s}")
+        self.spec = self.policy.spec
+        if self.robot_radius_m is not None:
+            if not (math.isfinite(self.robot_radius_m) and self.robot_radius_m > 0):
+                raise ValueError(f"robot_radius_m must be > 0 metres, got {self.robot_radius_m}")
+            if self.spec.clearance_radius > 0:
+                self.spec = replace(self.spec, clearance_radius=float(self.robot_radius_m))
         self._stack = self.policy.new_stack()
 
     def reset(self) -> None:
@@ -180,12 +199,18 @@ class Controller:
 
     @classmethod
     def load(
-        cls, path: str | Path, *, goal_radius_m: float | None = None, nan_range: float = 0.0
+        cls,
+        path: str | Path,
+        *,
+        goal_radius_m: float | None = None,
+        nan_range: float = 0.0,
+        robot_radius_m: float | None = None,
     ) -> Controller:
         """A controller for the `actor.npz` at `path`, or for a shipped policy's name such as
         "default" (PolicyFileError naming file and key if it cannot be used); `goal_radius_m`
-        (metres) overrides the trained arrival radius."""
-        return cls(NumpyPolicy.load(path), goal_radius_m=goal_radius_m, nan_range=nan_range)
+        (metres) overrides the trained arrival radius, `robot_radius_m` the robot's."""
+        policy = NumpyPolicy.load(path)
+        return cls(policy, goal_radius_m, nan_range, robot_radius_m)
 
     # ------------------------------------------------------------------ what was trained
 
@@ -302,7 +327,7 @@ class Controller:
         if range_min > 0:  # REP 117: finite readings below range_min are invalid, like NaN
             ranges = np.where(np.isfinite(ranges) & (ranges < range_min), np.nan, ranges)
         vel = self.last_command if velocity is None else velocity
-        return self.policy.observation_from_scan(
+        return observation_from_scan(
             ranges,
             float(scan.angle_min),
             float(scan.angle_increment),
@@ -310,6 +335,7 @@ class Controller:
             (float(vel[0]), float(vel[1])),
             float(scan.range_max),
             nan_range=self.nan_range,
+            spec=self.spec,
         )
 
     def arrived(self, pose: Sequence[float], goal: Sequence[float]) -> bool:

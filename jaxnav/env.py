@@ -107,7 +107,9 @@ class NavEnv:
 
     def _frame(self, state: EnvState, params: EnvParams) -> jax.Array:
         """The state's own observation [frame_dim] (no history)."""
-        return self._observe(state.pose, state.goal, state.velocity, state.lidar_min, params)
+        return self._observe(
+            state.pose, state.goal, state.velocity, state.lidar_min, params, state.radius
+        )
 
     def _stack(self, frame: jax.Array, history: jax.Array | None) -> jax.Array:
         """`frame` [frame_dim] then every `history_stride`-th past observation [obs_dim]."""
@@ -129,7 +131,10 @@ class NavEnv:
             return None
         return jnp.concatenate([self._frame(state, params)[None], state.history[:-1]])
 
-    def _observe(self, pose, goal, velocity, lidar_min, params) -> jax.Array:
+    def _observe(self, pose, goal, velocity, lidar_min, params, radius=None) -> jax.Array:
+        """One observation [frame_dim]: the head, then the LiDAR's group minima over R, or
+        their clearance (less the robot's `radius`, default `cfg.radius`) with
+        `cfg.obs_clearance`."""
         rng = self.cfg.max_range
         delta = goal - pose[:2]
         dist = jnp.linalg.norm(delta)
@@ -142,6 +147,9 @@ class NavEnv:
                 velocity[1] / params.w_max,
             ]
         )
+        if self.cfg.obs_clearance:
+            r = self.cfg.radius if radius is None else radius
+            lidar_min = jnp.maximum(lidar_min - r / rng, 0.0)
         return jnp.concatenate([head, lidar_min]).astype(jnp.float32)
 
     def _scan(self, key, params, map_id, pose) -> jax.Array:
@@ -291,7 +299,7 @@ class NavEnv:
                 done, jnp.repeat(state.lidar_min * cfg.max_range, cfg.beam_group), ranges
             )
         final_obs = self._stack(
-            self._observe(pose, state.goal, velocity, final_min, params), history
+            self._observe(pose, state.goal, velocity, final_min, params, state.radius), history
         )
         inputs = RewardInputs(
             distance=dist,

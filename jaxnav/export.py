@@ -33,13 +33,17 @@ OPTIONAL_KEYS = (
     "obs_description",
     "obs_history",
     "history_stride",
+    "obs_clearance",
 )
 """Metadata also written but not required by the loader (`obs_history` and `history_stride`
-read as 1 when absent)."""
+read as 1 when absent, `obs_clearance` as 0)."""
 
 OBS_DESCRIPTION = (
     "[min(d,R)/R, bearing/pi, v/v_max, omega/w_max, group minima of range/R]; "
     "bearing = goal angle in the robot frame wrapped to (-pi, pi]"
+)
+CLEARANCE_DESCRIPTION = OBS_DESCRIPTION.replace(
+    "group minima of range/R", "group minima of max(range - robot_radius, 0)/R"
 )
 HISTORY_DESCRIPTION = (
     "; then the observations history_stride, 2 history_stride, ... control steps before, "
@@ -157,8 +161,10 @@ def export_arrays(
         robot_radius=f64(env_cfg.radius),
         obs_history=i64(env_cfg.obs_history),
         history_stride=i64(env_cfg.history_stride),
+        obs_clearance=i64(env_cfg.obs_clearance),
         obs_description=np.asarray(
-            OBS_DESCRIPTION + (HISTORY_DESCRIPTION if env_cfg.obs_history > 1 else "")
+            (CLEARANCE_DESCRIPTION if env_cfg.obs_clearance else OBS_DESCRIPTION)
+            + (HISTORY_DESCRIPTION if env_cfg.obs_history > 1 else "")
         ),
     )
     arrays.update(_extra_arrays(extra_metadata or {}))
@@ -231,6 +237,7 @@ def exported_env_config(policy: Any, max_steps: int) -> EnvConfig:
         fov_deg=float(meta["fov_deg"]),
         obs_history=spec.obs_history,
         history_stride=spec.history_stride,
+        obs_clearance=spec.clearance_radius > 0,
     )
     for key in ("goal_radius", "control_dt"):
         if key in meta and np.asarray(meta[key]).shape == ():

@@ -96,8 +96,10 @@ def is_heldout(spec: object) -> bool:
 
 
 def parse_heldout(spec: str) -> list[Map]:
-    """The maps of a `heldout:all` or `heldout:NAME[,NAME]...` spec."""
+    """The maps of a `heldout:all` or `heldout:NAME[,NAME]...` spec; a NAME may leave out the
+    suite's `heldout_` prefix (`heldout:lab_20m` is `heldout_lab_20m`)."""
     rest = spec[len(PREFIX) :]
     if rest in ("", "all"):
         return suite_maps()
-    return suite_maps([n.strip() for n in rest.split(",") if n.strip()])
+    names = [n.strip() for n in rest.split(",") if n.strip()]
+    return suite_maps([f"heldout_{n}" if f"heldout_{n}" in NAMES else n for n in names])

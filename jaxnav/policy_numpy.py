@@ -19,7 +19,9 @@ File format (`np.savez`, plain arrays only, read with `allow_pickle=False`):
   JAX actor parameters, `jaxnav.export.param_checksum`), `weights_checksum` bytes (SHA-256 hex
   of the exported layers, `weights_checksum`; verified on load); optional `obs_history` and
   `history_stride` int (observations stacked into the input, `EnvConfig`'s fields of those
-  names; 1 and 1 when absent, the files written before them); optional extras such as
+  names; 1 and 1 when absent, the files written before them); optional `obs_clearance` int
+  (1: the LiDAR values are clearances, range less `robot_radius`, see `ObservationSpec`;
+  0 when absent); optional extras such as
   `goal_radius`, `control_dt`, `robot_radius` land in `NumpyPolicy.metadata`.
 
 The policy: h = relu(h @ kernel + bias) through the hidden layers, z = h @ kernel + bias for the
@@ -139,6 +141,9 @@ class ObservationSpec:
     w_max: float  # rad/s
     obs_history: int = 1  # observations stacked into the input (EnvConfig.obs_history)
     history_stride: int = 1  # control steps between two of them (EnvConfig.history_stride)
+    clearance_radius: float = 0.0  # metres taken off every group minimum (clipped at 0) before
+    # it is divided by R: the robot's radius for an actor trained with EnvConfig.obs_clearance
+    # (the file's `robot_radius`; `dataclasses.replace` it for a robot of another size), 0 else
 
     @classmethod
     def default(cls) -> ObservationSpec:
@@ -285,7 +290,8 @@ def observation_from_scan(
       beams by `resample_scan` (nearest beam in angle; uncovered beams and +inf read
       M = min(range_max, R); -inf reads 0; NaN reads `nan_range`, default 0 = obstacle at contact,
       the safe side; all clipped to [0, M]); then the minimum of each group of `beam_group`
-      consecutive beams, divided by R.
+      consecutive beams (less `spec.clearance_radius`, clipped at 0, for an actor trained on
+      clearances), divided by R.
     - `goal_xy_robot`: the goal (x forward, y left) in metres in the robot frame -> [min(d, R) / R,
       bearing / pi] with bearing = atan2(y, x) wrapped to (-pi, pi].
     - `velocity`: the measured (v m/s, omega rad/s) -> [v / v_max, omega / w_max], clipped to the
@@ -313,7 +319,10 @@ def observation_from_scan(
             np.clip(vel[1] / div[3], -1.0, 1.0),
         ]
     )
-    return np.concatenate([head, groups.min(axis=1) / spec.max_range]).astype(np.float32)
+    lidar = groups.min(axis=1) / spec.max_range
+    if spec.clearance_radius > 0:
+        lidar = np.maximum(lidar - spec.clearance_radius / spec.max_range, 0.0)
+    return np.concatenate([head, lidar]).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------- loading
@@ -498,6 +507,10 @@ class NumpyPolicy:
             history = rd.scalar("obs_history", "int", lambda n: n >= 1, "an int >= 1")
         if "history_stride" in rd.arrays:
             stride = rd.scalar("history_stride", "int", lambda n: n >= 1, "an int >= 1")
+        clearance = 0.0
+        is_flag = lambda c: c in (0, 1)
+        if "obs_clearance" in rd.arrays and rd.scalar("obs_clearance", "int", is_flag, "0 or 1"):
+            clearance = rd.scalar("robot_radius", "float", lambda r: r > 0, "a radius > 0 m")
         if num_beams % group or obs_dim != history * (4 + num_beams // group):
             raise rd.fail(
                 "beam_group",
@@ -540,6 +553,7 @@ class NumpyPolicy:
             w_max=w_max,
             obs_history=history,
             history_stride=stride,
+            clearance_radius=clearance,
         )
         metadata = {k: v for k, v in rd.arrays.items() if not _LAYER_KEY.match(k)}
         return cls(layers, spec, algo, param_sum, metadata, path)

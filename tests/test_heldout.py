@@ -81,6 +81,8 @@ def test_heldout_specs_load_like_any_map_and_bad_names_are_named(suite) -> None:
     (m,) = load_maps([f"heldout:{heldout.NAMES[0]}"])
     np.testing.assert_array_equal(m.occupied, suite[0].occupied)
     assert [m.name for m in load_maps(["heldout:all"])] == list(heldout.NAMES)
+    short = heldout.NAMES[1].removeprefix("heldout_")
+    assert [m.name for m in load_maps([f"heldout:{short}"])] == [heldout.NAMES[1]]
     with pytest.raises(MapError, match="heldout:nowhere.*heldout_office_15m"):
         load_maps(["heldout:nowhere"])
 

@@ -168,6 +168,7 @@ ADDED_FIELDS: tuple[AddedField, ...] = (
     AddedField("train.env.obs_history", 1, "0.1.0", "the policy saw one observation"),
     AddedField("train.env.history_stride", 1, "0.1.0", "no stacked observations to space"),
     AddedField("train.env.map_switch_steps", 0, "0.1.0", "map blocks counted in episodes"),
+    AddedField("train.env.obs_clearance", False, "0.1.0", "the policy saw the ranges"),
 )
 """Fields added to config.json after run-folder format 1 first shipped, with the values that
 reproduce folders that lack them. A new config field needs an entry here (e.g.
