@@ -83,10 +83,14 @@ def test_the_shipped_default_drives_robots_to_goals_without_jax() -> None:
 
     policy = NumpyPolicy.load("default")
     env = RefVecEnv(load_map(ROOT / "maps" / "train_small.yaml"), EnvConfig(), 12, seed=1)
-    obs = env.reset()
+    stacks = [policy.new_stack() for _ in range(12)]  # the actor's memory, if it has one
+    obs, done = env.reset(), np.zeros(12, bool)
     outcome = np.full(12, "", dtype=object)
     for _ in range(300):
-        obs, _, done, info = env.step(policy(obs))
+        for k in np.flatnonzero(done):  # a new episode starts without a past
+            stacks[k].reset()
+        inputs = np.stack([stack.push(o) for stack, o in zip(stacks, obs, strict=True)])
+        obs, _, done, info = env.step(policy(inputs))
         for k in np.flatnonzero(done & (outcome == "")):
             ends = [e for e in ("success", "collision", "timeout") if info[e][k]]
             outcome[k] = ends[0]
