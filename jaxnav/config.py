@@ -636,9 +636,14 @@ GLOBAL_MAPS = EnvConfig(map_schedule="global")
 """The env of the presets that train on several maps: the paper's schedule, a new map after
 every `map_switch_episodes` (500) episodes counted over the whole batch of robots."""
 
+DEFAULT_ENV = GLOBAL_MAPS.replace(obs_history=3, history_stride=4)
+"""The default preset's simulator: the paper's map schedule, and an actor that sees its
+observations of now, 2 s and 4 s before (docs/results.md section 10: over six seeds none
+collapsed and test_1 rose significantly)."""
+
 _DEFAULT_TRAIN = TrainConfig(
     agent=AgentConfig(hidden=(256, 256), batch_size=256),
-    env=GLOBAL_MAPS,
+    env=DEFAULT_ENV,
     maps=TRAIN_MAPS,
     num_envs=32,
     updates_per_iter=2,
@@ -657,8 +662,8 @@ PRESETS: dict[str, Preset] = {
         RunConfig(),
         "a laptop CPU: 2x256 networks (faster per update on a CPU than the paper's 3x512), 32 "
         "robots, two updates per iteration, terminal rewards spread over the last 3 "
-        "transitions, 640k transitions on the three training maps (a new map every 500 of the "
-        "batch's episodes)",
+        "transitions, an actor that sees 0, 2 and 4 s back (stacked observations), 640k "
+        "transitions on the three training maps (a new map every 500 of the batch's episodes)",
     ),
     "transfer": Preset(
         _DEFAULT_TRAIN.replace(
