@@ -239,7 +239,9 @@ def train(
     import jax
     from tqdm import tqdm
 
-    from jaxnav import distributed
+    # evaluation, export and viz are what `finish` uses, loaded now: a run that ends hours
+    # later exports and evaluates with the code it started with, even if files change.
+    from jaxnav import distributed, evaluation, export, viz  # noqa: F401
     from jaxnav.checkpoint import Checkpointer, CheckpointError, disk_full_reason, fault_point
     from jaxnav.training import iterations_for, make_train
 
