@@ -875,6 +875,11 @@ class EvalConfig:
     """Trials stepped together per rollout call, grouped by pair, so that finished chunks stop
     costing: -1 = automatic (32 on a CPU, all at once on an accelerator), 0 = all at once.
     Outcomes can differ in rare trials between chunk sizes (rounding; see BENCHMARKS.md)."""
+    guide_lookahead: float = 0.0
+    """Metres of path ahead for a global planner's waypoint: > 0 gives the policy, at every
+    step, the point this far along the shortest path to the goal (planned on the map for the
+    robot's radius, `jaxnav.planning`) as its goal, as on a robot under a global planner;
+    success is still judged at the goal. 0 = the goal itself (the paper's protocol)."""
 
     def __post_init__(self) -> None:
         """Check the settings alone (no file is read); ConfigError names the flag."""
@@ -911,6 +916,8 @@ class EvalConfig:
             )
         if self.fidelity not in FIDELITIES:
             return f"--fidelity {self.fidelity!r}: expected one of {tuple(FIDELITIES)}"
+        if not (math.isfinite(self.guide_lookahead) and self.guide_lookahead >= 0):
+            return f"--guide-lookahead must be >= 0 metres (0 = off), got {self.guide_lookahead}"
         return None
 
     def replace(self, **changes: Any) -> EvalConfig:

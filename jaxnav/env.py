@@ -103,15 +103,20 @@ class NavEnv:
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
         """What the policy sees in a state [obs_dim]: the 61-value observation of §4 of
         docs/paper.md (from its stored scan), then the stacked past ones (`obs_history`)."""
-        return self._stack(self._frame(state, params), state.history)
+        return self.stack(self._frame(state, params), state.history)
 
     def _frame(self, state: EnvState, params: EnvParams) -> jax.Array:
         """The state's own observation [frame_dim] (no history)."""
+        return self.frame_toward(state, params, state.goal)
+
+    def frame_toward(self, state: EnvState, params: EnvParams, goal: jax.Array) -> jax.Array:
+        """The state's own observation [frame_dim] with `goal` (x, y) metres in place of the
+        episode's goal: a global planner's waypoint given to the policy (`jaxnav.planning`)."""
         return self._observe(
-            state.pose, state.goal, state.velocity, state.lidar_min, params, state.radius
+            state.pose, goal, state.velocity, state.lidar_min, params, state.radius
         )
 
-    def _stack(self, frame: jax.Array, history: jax.Array | None) -> jax.Array:
+    def stack(self, frame: jax.Array, history: jax.Array | None) -> jax.Array:
         """`frame` [frame_dim] then every `history_stride`-th past observation [obs_dim]."""
         if history is None:
             return frame
@@ -298,7 +303,7 @@ class NavEnv:
             final_ranges = jnp.where(
                 done, jnp.repeat(state.lidar_min * cfg.max_range, cfg.beam_group), ranges
             )
-        final_obs = self._stack(
+        final_obs = self.stack(
             self._observe(pose, state.goal, velocity, final_min, params, state.radius), history
         )
         inputs = RewardInputs(

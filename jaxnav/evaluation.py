@@ -46,6 +46,7 @@ from scipy import stats
 from jaxnav.config import EVAL_ENV, EnvConfig
 from jaxnav.env import EnvParams, NavEnv, make_env
 from jaxnav.maps import Map, load_map, load_pairs
+from jaxnav.planning import WaypointTable, waypoints_from
 from jaxnav.sim.kinematics import collides
 from jaxnav.sim.spawn import sample_start_goal
 
@@ -274,16 +275,40 @@ class TrialResults:
     valid: np.ndarray  # [R, S + 1] bool: index <= steps of that trial
 
 
+def guide_tables(map_: Map, pairs: np.ndarray, radius_m: float, lookahead_m: float) -> dict:
+    """The global planner's waypoint tables of `pairs` [U, 2, 2] on `map_` for a rollout's
+    `guide` (`jaxnav.planning.WaypointTable`, one per pair's goal): {"table": [U, H, W] int32,
+    "origin": [2] float32, "resolution": [] float32}."""
+    tables = [WaypointTable.build(map_, goal, radius_m, lookahead_m).table for _, goal in pairs]
+    return {
+        "table": np.stack(tables),
+        "origin": np.asarray(map_.origin, np.float32),
+        "resolution": np.float32(map_.resolution),
+    }
+
+
 def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Callable:
-    """Jitted `(params, map_id, starts [T, 2], goals [T, 2], keys [T, 2], policy_params=None)
-    -> device results`; with `policy_params`, the policy is called as `policy_fn(policy_params,
-    obs)`, so new weights reuse the compiled rollout."""
+    """Jitted `(params, map_id, starts [T, 2], goals [T, 2], keys [T, 2], policy_params=None,
+    guide=None) -> device results`; with `policy_params`, the policy is called as
+    `policy_fn(policy_params, obs)`, so new weights reuse the compiled rollout.
+
+    With `guide` (`guide_tables`' dict plus "index": [T] int32, each trial's table) the policy
+    sees, at every step, the planner's waypoint at the robot's position as its goal, in its
+    current and its stacked past observations alike, as it would on a robot under a global
+    planner; success is still judged at the trial's goal."""
     cfg = env.cfg
     max_steps = int(cfg.max_steps)
     ring_len = STUCK_STEPS + 1
 
-    def rollout(params: EnvParams, map_id, starts, goals, keys, policy_params=None):
+    def rollout(params: EnvParams, map_id, starts, goals, keys, policy_params=None, guide=None):
         n = keys.shape[0]
+
+        def guided_frames(state):  # [n, frame_dim] with the waypoints as the goals
+            xy = state.pose[:, :2]
+            table, origin, res = guide["table"], guide["origin"], guide["resolution"]
+            goal = waypoints_from(table, origin, res, goals, xy, jnp, guide["index"])
+            return jax.vmap(env.frame_toward, in_axes=(0, None, 0))(state, params, goal)
+
         r = min(record_paths, n)
         split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
         k_reset, k_run = split[:, 1], split[:, 2]
@@ -311,9 +336,13 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
         def body(c):
             i = c["i"]
             running = c["outcome"] == 0
-            raw = (
-                policy_fn(c["obs"]) if policy_params is None else policy_fn(policy_params, c["obs"])
-            )
+            seen, past = c["obs"], c["past"]
+            if guide is not None:
+                frame = guided_frames(c["state"])
+                seen = jax.vmap(env.stack)(frame, past) if past is not None else frame
+                if past is not None:
+                    past = jnp.concatenate([frame[:, None], past[:, :-1]], axis=1)
+            raw = policy_fn(seen) if policy_params is None else policy_fn(policy_params, seen)
             action = jnp.asarray(raw, jnp.float32).reshape(n, 2)
             step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_run, i)
             obs, state, _, _, _, info = step_all(step_keys, c["state"], action)
@@ -330,6 +359,7 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
             return dict(
                 i=i + 1,
                 obs=obs,
+                past=past,
                 state=state,
                 outcome=jnp.where(running, code, c["outcome"]),
                 steps=jnp.where(running, info["episode_length"], c["steps"]),
@@ -339,9 +369,13 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
                 paths=c["paths"].at[:, i + 1].set(held),
             )
 
+        past = None  # the guided past frames [n, history_steps, frame_dim], newest first
+        if guide is not None and cfg.history_steps:
+            past = jnp.broadcast_to(guided_frames(state)[:, None], state.history.shape)
         init = dict(
             i=jnp.zeros((), jnp.int32),
             obs=obs,
+            past=past,
             state=state,
             outcome=jnp.zeros((n,), jnp.int8),
             steps=jnp.zeros((n,), jnp.int32),
@@ -405,9 +439,11 @@ def run_trials(
     policy_params=None,
     record_paths: int = 0,
     chunk: int = -1,
+    guide: dict | None = None,
 ) -> TrialResults:
     """Run `trials` keyed trials cycling through `pairs` [P, 2, 2] with a `make_rollout` fn
-    (made with the same `record_paths`), `trial_chunk_size(chunk)` trials per call.
+    (made with the same `record_paths`), `trial_chunk_size(chunk)` trials per call; with
+    `guide` (`guide_tables` of the first min(P, trials) pairs) under the global planner.
 
     Chunks run one after the other, each until its own trials have ended, so trials that end
     early stop costing once their chunk is done; a trial's result does not depend on its chunk.
@@ -426,13 +462,19 @@ def run_trials(
     parts = []
     for lo in range(0, len(order), size):
         part = slice(lo, lo + size)
-        parts.append(
-            jax.device_get(
-                rollout(
-                    params, jnp.int32(map_id), starts[part], goals[part], keys[part], policy_params
-                )
-            )
+        chunk_guide = None
+        if guide is not None:
+            chunk_guide = dict(guide, index=jnp.asarray(pair[order][part], jnp.int32))
+        out = rollout(
+            params,
+            jnp.int32(map_id),
+            starts[part],
+            goals[part],
+            keys[part],
+            policy_params,
+            chunk_guide,
         )
+        parts.append(jax.device_get(out))
     out = _gather_chunks(parts, order, trials, recorded)
     outcome = np.asarray(out["outcome"], np.int8)
     if (outcome == 0).any():
@@ -521,6 +563,7 @@ def evaluate_policy(
     seed: int = 0,
     pairs: Sequence[Any | None] | None = None,
     record_paths: int = 0,
+    guide_lookahead: float = 0.0,
 ) -> dict[str, EvalRecord]:
     """Evaluate a deterministic policy on each map by the §8 protocol: {stem: EvalRecord}.
 
@@ -529,8 +572,11 @@ def evaluate_policy(
     the trials). With `record_paths` = R > 0 each record also holds
     `"paths"`: {"xy": [R, S + 1, 2] array, "valid": [R, S + 1] bool array, "outcome": [R] names,
     "start": [R, 3], "goal": [R, 2]} for the first R trials (arrays: pop it before writing JSON).
+    With `guide_lookahead` > 0 the policy drives under the global planner (`make_rollout`).
     """
-    evaluator = Evaluator(policy_fn, maps, cfg, trials, seed, pairs, record_paths)
+    evaluator = Evaluator(
+        policy_fn, maps, cfg, trials, seed, pairs, record_paths, guide_lookahead=guide_lookahead
+    )
     return evaluator(None)
 
 
@@ -539,6 +585,8 @@ class Evaluator:
 
     `policy_fn(policy_params, obs)` when called with weights, `policy_fn(obs)` with None.
     `trial_chunk`: trials per rollout call (`trial_chunk_size`: -1 automatic, 0 all at once).
+    `guide_lookahead` > 0: the policy's goal is the global planner's waypoint this many metres
+    of path ahead (`jaxnav.planning`, planned for `cfg.radius`); 0: the goal itself (§8).
     """
 
     def __init__(
@@ -551,6 +599,7 @@ class Evaluator:
         pairs: Sequence[Any | None] | None = None,
         record_paths: int = 0,
         trial_chunk: int = -1,
+        guide_lookahead: float = 0.0,
     ):
         if isinstance(maps, (Map, str, Path)):
             maps = [maps]
@@ -573,6 +622,13 @@ class Evaluator:
                 given = pairs_for(src, self.env, self.params, map_id)
             self.pairs.append(check_pairs(self.env, self.params, map_id, given, stem))
             self.pair_files.append(str(file) if file is not None and file.is_file() else None)
+        if not guide_lookahead >= 0:
+            raise ValueError(f"guide_lookahead must be >= 0 metres, got {guide_lookahead}")
+        self.guide_lookahead = float(guide_lookahead)
+        self.guides = [  # the pairs the trials use: trial t takes pair t mod P
+            guide_tables(m, p[:trials], cfg.radius, guide_lookahead) if guide_lookahead else None
+            for m, p in zip(loaded, self.pairs, strict=True)
+        ]
 
     def __call__(self, policy_params=None) -> dict[str, EvalRecord]:
         """{stem: EvalRecord} for the policy with these weights."""
@@ -589,9 +645,12 @@ class Evaluator:
                 policy_params,
                 self.record_paths,
                 self.trial_chunk,
+                self.guides[map_id],
             )
             rec = summarize(res, p)
             rec["seed"] = int(self.seed)
+            if self.guide_lookahead:
+                rec["guide_lookahead_m"] = self.guide_lookahead
             rec["pairs_file"] = self.pair_files[map_id]
             if self.record_paths > 0:
                 rec["paths"] = {

@@ -103,6 +103,11 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--trials", type=int, default=150, help="trials per map (150)")
     gen.add_argument("--seed", type=int, default=0, help="trial seed (0)")
     gen.add_argument(
+        "--guide-lookahead", type=float, default=0.0, metavar="M",
+        help="drive under the global planner, its waypoint M metres of path ahead as the goal "
+        "(eval.py --guide-lookahead; 0 = off, the paper's protocol)",
+    )  # fmt: skip
+    gen.add_argument(
         "--out", default=None,
         help="output JSON (RUN/eval_heldout.json; with --actor, eval_heldout.json beside the "
         "file, or in this folder for a shipped name)",
@@ -192,6 +197,7 @@ def generalisation(args: argparse.Namespace) -> int:
             trials=args.trials,
             seed=args.seed,
             out=out,
+            guide_lookahead=args.guide_lookahead,
         )
         doc = run_evaluate.evaluate(run_evaluate.plan(cfg))
     except (ConfigError, ValueError) as err:

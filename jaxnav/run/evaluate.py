@@ -262,6 +262,7 @@ def eval_provenance(p: Plan, wall_s: float, pair_files: list) -> dict:
         max_steps=p.cfg.max_steps,
         trials_per_call=trial_chunk_size(p.cfg.trial_chunk, p.cfg.trials),
         fidelity=p.cfg.fidelity,
+        guide_lookahead_m=p.cfg.guide_lookahead,
         source=p.source,
         checkpoint=p.source.get("checkpoint"),
         pairs_files=pair_files,
@@ -370,6 +371,7 @@ def evaluate(p: Plan, say: Callable[[str], None] = _to_stderr) -> dict:
             p.pairs,
             record_paths=record,
             trial_chunk=p.cfg.trial_chunk,
+            guide_lookahead=p.cfg.guide_lookahead,
         )
     except ValueError as err:  # pairs that do not fit the map or the robot
         raise ConfigError(str(err)) from err
