@@ -26,6 +26,10 @@ Choices (see `Controller`):
 - memory: an actor trained with `--env.obs-history K` sees its last observations too; the
   controller keeps them (one per `command` call, so call it once per period) and forgets them
   when the goal changes or on `reset()`, as the simulator starts an episode.
+- a global planner: `command(..., goal, waypoint=...)` shows the policy the waypoint and keeps
+  the episode (memory, arrival) on the goal; `jaxnav.planning.WaypointTable` (NumPy and SciPy,
+  with `jaxnav/maps/`) plans on a map for the robot's radius, or take the waypoint from the
+  robot's own planner.
 - arrival: within the trained goal radius (`goal_radius` metadata, else `EnvConfig`'s 0.5 m)
   the controller returns (0, 0), as the simulator ends the episode there.
 - a scanner that cannot show what the policy was trained on (range_max below R, or a field of
@@ -306,10 +310,11 @@ class Controller:
         pose: Sequence[float],
         velocity: Sequence[float] | None,
         goal: Sequence[float],
+        waypoint: Sequence[float] | None = None,
     ) -> np.ndarray:
         """The policy's input [obs_dim] float32 for these inputs (see `command`), with the past
         observations `command` recorded (this call records nothing)."""
-        frame = self._frame(scan, pose, velocity, goal)
+        frame = self._frame(scan, pose, velocity, goal if waypoint is None else waypoint)
         if self._goal != _goal_key(goal):  # a new goal starts an episode: no past yet
             return ObservationStack(self.policy.spec).stacked(frame)
         return self._stack.stacked(frame)
@@ -349,6 +354,7 @@ class Controller:
         pose: Sequence[float],
         velocity: Sequence[float] | None,
         goal: Sequence[float],
+        waypoint: Sequence[float] | None = None,
     ) -> tuple[float, float]:
         """The velocity command (v m/s in [0, v_max], omega rad/s in [-w_max, w_max]) to hold
         for the next `period_s` seconds.
@@ -363,13 +369,18 @@ class Controller:
         - `velocity`: the measured (v m/s, omega rad/s), e.g. the odometry twist; None uses
           `last_command` (what the simulator's policy sees with an ideal actuator).
         - `goal`: (x m, y m) in the same frame as `pose`.
+        - `waypoint`: (x m, y m), what the policy heads for instead of `goal` (a global
+          planner's, e.g. `jaxnav.planning.WaypointTable.waypoint(pose[:2])` each period, as
+          `eval.py --guide-lookahead` evaluates); it may change every call without starting a
+          new episode: the memory and the arrival test follow `goal`.
         Returns (0.0, 0.0) when the goal is within `goal_radius_m`.
         """
         self._warn_once(scan)
         if self._goal != _goal_key(goal):
             self._stack.reset()
             self._goal = _goal_key(goal)
-        obs = self._stack.push(self._frame(scan, pose, velocity, goal))
+        heading_for = goal if waypoint is None else waypoint
+        obs = self._stack.push(self._frame(scan, pose, velocity, heading_for))
         if self.arrived(pose, goal):
             out = (0.0, 0.0)
         else:

@@ -71,7 +71,7 @@ def random_inputs(rng: np.random.Generator):
 
 
 def test_import_is_jax_free_and_help_documents_every_flag() -> None:
-    code = "import sys, jaxnav.deploy; assert 'jax' not in sys.modules, 'jax imported'"
+    code = "import sys, jaxnav.deploy, jaxnav.planning; assert 'jax' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
     out = subprocess.run(
         [sys.executable, "-m", "jaxnav.deploy", "--help"],

@@ -168,3 +168,28 @@ def test_the_controller_records_its_commands_and_forgets_at_a_new_goal(trained) 
     np.testing.assert_array_equal(fresh[:61], fresh[61:])  # a new goal: no past yet
     controller.reset()
     np.testing.assert_array_equal(*np.split(controller.observation(scan(2), pose, None, goal), 2))
+
+
+def test_a_waypoint_steers_without_starting_a_new_episode(trained) -> None:
+    """A planner's waypoint changes every call; the memory follows the goal, and the policy
+    sees the waypoint (as `eval.py --guide-lookahead` evaluates)."""
+    _, _, path = trained
+    controller = Controller.load(path)
+    fov = math.radians(270.0)
+    scan = Scan(np.linspace(1.0, 6.0, 684).astype(np.float32), -fov / 2, fov / 683, 0.05, 30.0)
+    pose, goal = (0.0, 0.0, 0.0), (8.0, 1.0)
+    reference = ObservationStack(controller.policy.spec)
+    for k in range(5):
+        waypoint = (1.0, 0.5 * k - 1.0)
+        frame = controller.observation(scan, pose, (0.1, 0.0), waypoint)[:61]
+        want = reference.push(frame)
+        got = controller.observation(scan, pose, (0.1, 0.0), goal, waypoint=waypoint)
+        np.testing.assert_array_equal(got, want)
+        controller.command(scan, pose, (0.1, 0.0), goal, waypoint=waypoint)
+    assert not np.array_equal(want[:61], want[61:122])  # the past kept its own waypoints
+    # Arrival is judged at the goal, not at the waypoint: on the waypoint the policy drives.
+    here, at = (1.0, 0.5, 0.0), (1.0, 0.5)
+    obs = controller.observation(scan, here, (0.1, 0.0), goal, waypoint=at)
+    v, w = controller.policy(obs)
+    assert controller.command(scan, here, (0.1, 0.0), goal, waypoint=at) == (float(v), float(w))
+    assert controller.command(scan, here, (0.1, 0.0), at[:2], waypoint=goal) == (0.0, 0.0)
