@@ -34,7 +34,7 @@ def test_each_shipped_actor_matches_its_card(name: str) -> None:
     assert policy.path == path and policy.param_checksum == card["param_checksum"]
     assert card["preset"] == name and card["preset"] in PRESETS and card["algo"] == policy.algo
     assert card["hidden"] == [int(k.shape[1]) for k, _ in policy.layers[:-1]]
-    maps = {r["map"]: r for r in card["results"]}
+    maps = {r["map"]: r for r in card["results"] if not r.get("guide_lookahead_m")}
     trained_on = [m.name for m in load_maps(card["training_maps"])]  # procedural specs expand
     for map_name in (*trained_on, *TEST_MAPS):  # the card covers these maps
         rec = maps[map_name]
@@ -138,6 +138,16 @@ def test_ship_writes_the_actor_and_a_card_of_its_own_evaluations(tmp_path: Path)
     assert rows["train_small", "default"]["source"] == "train.py final evaluation"
     assert rows["test_1", "realistic"]["success_ci95"] == [0.51, 0.91]
     assert rows["test_1", "realistic"]["stuck"] == 2
+    assert "guide_lookahead_m" not in rows["test_1", "realistic"]
+
+    guided = json.loads(json.dumps(doc))  # under the global planner: its own rows, labelled
+    guided["maps"]["test_1"]["guide_lookahead_m"] = 2.0
+    (tmp_path / "g.json").write_text(json.dumps(guided))
+    both = [tmp_path / "e.json", tmp_path / "g.json"]
+    card = json.loads(ship(run, "mine", both, tmp_path / "out").read_text())
+    test_1 = [r for r in card["results"] if r["map"] == "test_1"]
+    assert [r.get("guide_lookahead_m") for r in test_1] == [None, 2.0]
+    assert "| test_1 | realistic, planner 2 m |" in card_table(card)
 
     doc["provenance"]["source"]["param_checksum"] = "0" * 64  # another policy's evaluation
     (tmp_path / "other.json").write_text(json.dumps(doc))

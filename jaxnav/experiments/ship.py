@@ -50,6 +50,8 @@ def _row(where: Path, name: str, record: dict, fidelity: str, source: str) -> di
             pairs = pairs_tried(record["per_pair"])
             row["success_pair_ci95"] = list(pair_interval(row["success_rate"], pairs))
         row["collision_rate"] = float(record["collision_rate"])
+        if record.get("guide_lookahead_m"):  # under the global planner (eval.py flag)
+            row["guide_lookahead_m"] = float(record["guide_lookahead_m"])
     except (KeyError, TypeError, ValueError) as err:
         raise ShipError(
             f"{where}: map {name!r}: expected an EvalRecord with {RECORD_KEYS[:4]}, "
@@ -142,8 +144,11 @@ def card_table(card: dict[str, Any]) -> str:
     for r in card["results"]:
         lo, hi = (100 * v for v in r["success_ci95"])
         plo, phi = (100 * v for v in r.get("success_pair_ci95", (float("nan"),) * 2))
+        mode = r["fidelity"]
+        if r.get("guide_lookahead_m"):
+            mode += f", planner {r['guide_lookahead_m']:g} m"
         lines.append(
-            f"| {r['map']} | {r['fidelity']} | {r['trials']} | {100 * r['success_rate']:.1f} "
+            f"| {r['map']} | {mode} | {r['trials']} | {100 * r['success_rate']:.1f} "
             f"({lo:.1f}-{hi:.1f}; {plo:.1f}-{phi:.1f}) | {100 * r['collision_rate']:.1f} | "
             f"{r.get('stuck', '')} |"
         )
