@@ -1,16 +1,17 @@
 """Shared test setup: a persistent JAX compilation cache, for this process and the
 `train.py`/`eval.py` subprocesses the tests start (they inherit the environment), and XLA's
-quick-compile flags for those subprocesses only.
+quick-compile flags for both.
 
-In-process tests compile with XLA's default optimisation, as users run: the simulator's, the
-learners' and the evaluation's numbers are checked there. Subprocesses (`train.py`, `eval.py`, the
-experiment and bench CLIs, the notebooks, an installed wheel) get
-`jaxnav.experiments.runner.FAST_COMPILE_FLAGS` in $XLA_FLAGS: those tests check files, flags,
-resume, signals and provenance, and spend their time compiling, which the flags cut about 2.4x
-(measured on the seed-batch training test, 2026-12-21). A resumed run and its reference compile
-with the same flags, so bit-exact resume still holds; the numbers themselves change by float
-rounding (a vmapped seed batch drifted 2e-4 from the seed alone after 20 updates under them,
-against < 1e-4 without), which is why in-process tests keep the defaults.
+Every test process compiles with `jaxnav.experiments.runner.FAST_COMPILE_FLAGS` (in $XLA_FLAGS
+before its backend starts; subprocesses inherit them): the suite spends most of its time
+compiling, which the flags cut about 2.4x for the subprocess tests and 2.7x for the training
+and env tests (measured 2026-12-21/22; CI stays within its 25 minutes on 2 cores). What the
+tests check (equalities of jit and eager, vmap and loops, NumPy and JAX, resumed and whole
+runs, seed batches and seeds alone) holds at any optimisation level, within the float
+tolerances the tests state: the numbers change by float rounding only (a vmapped seed batch
+drifts 2e-4 from the seed alone after 20 updates under the flags, against < 1e-4 without).
+`JAXNAV_TEST_XLA=default python -m pytest` runs the whole suite with XLA's default
+optimisation instead, as users run (about twice as long).
 """
 
 import os
@@ -48,13 +49,14 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 def pytest_configure(config) -> None:
-    """Start this process's XLA backend with default flags, then put FAST_COMPILE_FLAGS in the
-    environment its subprocesses inherit (not in an xdist controller: its workers inherit its
-    environment before their own backend starts, and set the flags themselves)."""
+    """Put FAST_COMPILE_FLAGS in $XLA_FLAGS before this process's XLA backend starts (it reads
+    them once), so this process and the subprocesses it starts compile fast; not in an xdist
+    controller, whose workers inherit its environment before their own backend starts and set
+    the flags themselves; not at all with JAXNAV_TEST_XLA=default."""
     controller = not hasattr(config, "workerinput") and config.option.dist != "no"
-    if controller or os.environ.get("JAXNAV_TEST_SUBPROCESS_FLAGS") == "default":
+    if controller or os.environ.get("JAXNAV_TEST_XLA") == "default":
         return
     from jaxnav.experiments.runner import with_fast_compile_flags
 
-    jax.devices()  # the backend reads $XLA_FLAGS once, here: in-process tests keep the defaults
     os.environ["XLA_FLAGS"] = with_fast_compile_flags(os.environ.get("XLA_FLAGS", ""))
+    jax.devices()  # the backend starts here, with the flags
