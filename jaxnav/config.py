@@ -878,8 +878,9 @@ class EvalConfig:
     guide_lookahead: float = 0.0
     """Metres of path ahead for a global planner's waypoint: > 0 gives the policy, at every
     step, the point this far along the shortest path to the goal (planned on the map for the
-    robot's radius, `jaxnav.planning`) as its goal, as on a robot under a global planner;
-    success is still judged at the goal. 0 = the goal itself (the paper's protocol)."""
+    robot's radius, `jaxnav.planning`; nearer where a straight run to it would cut a corner)
+    as its goal, as on a robot under a global planner; success is still judged at the goal.
+    0 = the goal itself (the paper's protocol)."""
 
     def __post_init__(self) -> None:
         """Check the settings alone (no file is read); ConfigError names the flag."""

@@ -9,8 +9,10 @@ policies under a global planner, and this module is that planner for jaxnav's ma
   cells nearer the walls than `radius_m + CLEARANCE_MARGIN_M` made dearer so that paths keep off
   the walls where there is room;
 - `WaypointTable`: for every cell, the cell `lookahead_m` of path ahead of it (the goal's own
-  cell within that distance), built once per goal by pointer doubling, so that the waypoint of a
-  pose is one table lookup (in NumPy on a robot, or inside a jitted rollout).
+  cell within that distance), or nearer where the robot could not drive to that one in a
+  straight line without cutting a corner, built once per goal by pointer doubling and a
+  bisection, so that the waypoint of a pose is one table lookup (in NumPy on a robot, or
+  inside a jitted rollout).
 
 The policy then gets the waypoint as its goal (`eval.py --guide-lookahead M`, or
 `Controller(...)(scan, waypoint)` on a robot) while success is judged at the real goal. NumPy
@@ -34,6 +36,11 @@ WALL_COST = 4.0
 """Extra cost factor of a cell that only just fits the robot, falling linearly to 0 at
 `CLEARANCE_MARGIN_M` beyond its radius: a path takes a detour of up to this factor to keep off
 the walls."""
+
+SIGHT_MARGIN_M = 0.05
+"""Clearance beyond the robot's radius (metres) that a straight run to a waypoint keeps."""
+_SIGHT_BLOCK = 16384
+"""Cells whose line of sight is searched together (bounds the memory of the search)."""
 
 _STEPS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, math.sqrt(2.0)), (1, -1, math.sqrt(2.0)))
 """(row, column, length in cells) of the grid's edges, each taken in both directions."""
@@ -108,8 +115,14 @@ class WaypointTable:
     lookahead_m: float  # metres of path between a cell and its waypoint
 
     @classmethod
-    def build(cls, map_: Map, goal, radius_m: float, lookahead_m: float) -> WaypointTable:
-        """The table of `map_` for `goal` (x, y) metres and a robot of `radius_m` metres."""
+    def build(
+        cls, map_: Map, goal, radius_m: float, lookahead_m: float, in_sight: bool = True
+    ) -> WaypointTable:
+        """The table of `map_` for `goal` (x, y) metres and a robot of `radius_m` metres. With
+        `in_sight`, a waypoint is also no farther along the path than the robot's disc can
+        drive to in a straight line (every cell on the segment has clearance over `radius_m`
+        plus `SIGHT_MARGIN_M`; one step always counts), so a straight run to it does not cut
+        the corner of a door post."""
         if not lookahead_m > 0:
             raise ValueError(f"lookahead_m must be > 0, got {lookahead_m}")
         dist = path_distance(map_, goal, radius_m).ravel()
@@ -123,12 +136,23 @@ class WaypointTable:
         for _ in range(levels - 1):
             jumps.append(jumps[-1][jumps[-1]])
         cur = np.arange(h * w)
+        steps = np.zeros(h * w, np.int64)
         with np.errstate(invalid="ignore"):  # inf - inf where no path: those cells stay put
-            for jump in reversed(jumps):  # the farthest cell on the path within lookahead_m
-                cand = jump[cur]
-                cur = np.where(dist - dist[cand] <= lookahead_m, cand, cur)
-        reachable = np.isfinite(dist).reshape(h, w)
-        _, (near_row, near_col) = ndimage.distance_transform_edt(~reachable, return_indices=True)
+            for k in reversed(range(levels)):  # the farthest cell on the path within lookahead_m
+                cand = jumps[k][cur]
+                ok = dist - dist[cand] <= lookahead_m
+                cur = np.where(ok, cand, cur)
+                steps += np.where(ok, 2**k, 0)
+        reachable = np.isfinite(dist)
+        if in_sight:
+            open_ = clearance_m(map_).ravel() > radius_m + SIGHT_MARGIN_M
+            cells = np.nonzero(reachable & (steps > 1))[0]
+            for lo in range(0, len(cells), _SIGHT_BLOCK):
+                block = cells[lo : lo + _SIGHT_BLOCK]
+                cur[block] = _in_sight(block, steps[block], jumps, open_, (h, w))
+        _, (near_row, near_col) = ndimage.distance_transform_edt(
+            ~reachable.reshape(h, w), return_indices=True
+        )
         table = cur.reshape(h, w)[near_row, near_col].astype(np.int32)
         goal_xy = tuple(float(v) for v in np.asarray(goal, np.float64).reshape(2))
         return cls(table, goal_xy, float(map_.resolution), tuple(map_.origin), float(lookahead_m))
@@ -157,6 +181,42 @@ def waypoints_from(table, origin, resolution, goal, xy, xp, which=None):
     goal_cell = xp.floor((goal - origin) / resolution).astype(xp.int32)
     at_goal = target == goal_cell[..., 1] * w + goal_cell[..., 0]
     return xp.where(at_goal[..., None], goal, centre)
+
+
+def _in_sight(cells, steps, jumps, open_, shape) -> np.ndarray:
+    """For flat `cells` [N] with `steps` [N] (> 1) path steps to their farthest waypoint: the
+    farthest cell along each path within those steps whose straight segment from the cell
+    crosses only `open_` [H * W] cells, by bisection over the steps (taking the cells in
+    sight as a prefix of the path); at least one step."""
+    w = shape[1]
+
+    def along(at, n):  # the cells n steps along the paths from `at`
+        for k, jump in enumerate(jumps):
+            at = np.where((n >> k) & 1, jump[at], at)
+        return at
+
+    def seen(at, target):  # whether the segments at -> target cross open cells only
+        samples = 2 * int(steps.max()) + 2  # two points per cell or more: the margin covers
+        # what lies between them
+        t = (np.arange(1, samples + 1) / samples).astype(np.float32)
+        r0, c0 = (at // w).astype(np.float32), (at % w).astype(np.float32)
+        r1, c1 = (target // w).astype(np.float32), (target % w).astype(np.float32)
+        rows = np.rint(r0[:, None] + (r1 - r0)[:, None] * t).astype(np.int64)
+        cols = np.rint(c0[:, None] + (c1 - c0)[:, None] * t).astype(np.int64)
+        return open_[rows * w + cols].all(axis=1)
+
+    low, high = np.ones_like(steps), steps.copy()
+    far = seen(cells, along(cells, high))
+    low[far] = high[far]
+    high[~far] -= 1
+    todo = np.nonzero(low < high)[0]
+    while len(todo):  # only the cells still undecided
+        mid = (low[todo] + high[todo] + 1) // 2
+        ok = seen(cells[todo], along(cells[todo], mid))
+        low[todo] = np.where(ok, mid, low[todo])
+        high[todo] = np.where(ok, high[todo], mid - 1)
+        todo = todo[low[todo] < high[todo]]
+    return along(cells, low)
 
 
 def _next_cells(dist: np.ndarray, goal_cell: int) -> np.ndarray:

@@ -10,7 +10,14 @@ import pytest
 from jaxnav.config import EVAL_ENV
 from jaxnav.evaluation import Evaluator
 from jaxnav.maps import Map
-from jaxnav.planning import WaypointTable, cell_of, clearance_m, path_distance, waypoints_from
+from jaxnav.planning import (
+    SIGHT_MARGIN_M,
+    WaypointTable,
+    cell_of,
+    clearance_m,
+    path_distance,
+    waypoints_from,
+)
 
 RES = 0.1
 
@@ -66,6 +73,36 @@ def test_the_path_goes_round_the_wall_and_the_waypoint_leads_there():
         xy = xy + step * min(1.0, 0.2 / np.linalg.norm(step))
         assert not (4.9 <= xy[0] <= 5.1 and xy[1] < 4.5)
     assert np.linalg.norm(xy - goal) < 0.05
+
+
+def segment_cells(a: int, b: int, w: int, samples: int = 200) -> np.ndarray:
+    """Flat indices of the cells a straight segment between two cells' centres crosses."""
+    t = np.linspace(0.0, 1.0, samples)
+    rows = np.rint(a // w + (b // w - a // w) * t).astype(int)
+    cols = np.rint(a % w + (b % w - a % w) * t).astype(int)
+    return rows * w + cols
+
+
+def test_in_sight_the_straight_run_to_each_waypoint_keeps_the_discs_clearance():
+    m = door_map()
+    goal, radius = (7.0, 2.0), 0.175
+    h, w = m.shape
+    clear = clearance_m(m).ravel()
+    fits = clear > radius  # the disc touches nothing on these cells
+    reachable = np.isfinite(path_distance(m, goal, radius)).ravel()
+    blind = WaypointTable.build(m, goal, radius, 2.0, in_sight=False).table.ravel()
+    sight = WaypointTable.build(m, goal, radius, 2.0).table.ravel()
+    cut = 0
+    for cell in np.nonzero(reachable & (clear > radius + SIGHT_MARGIN_M))[0]:
+        assert fits[segment_cells(cell, sight[cell], w)].all() or _one_step(cell, sight[cell], w)
+        cut += not fits[segment_cells(cell, blind[cell], w)].all()
+    assert cut > 20  # without the test some straight runs cut the wall's end
+    # Where the whole lookahead is in sight the two agree.
+    assert (sight == blind).mean() > 0.8
+
+
+def _one_step(a: int, b: int, w: int) -> bool:
+    return abs(a // w - b // w) <= 1 and abs(a % w - b % w) <= 1
 
 
 def test_near_the_goal_the_waypoint_is_the_goal_itself():
