@@ -9,7 +9,7 @@ and env tests (measured 2026-12-21/22; CI stays within its 25 minutes on 2 cores
 tests check (equalities of jit and eager, vmap and loops, NumPy and JAX, resumed and whole
 runs, seed batches and seeds alone) holds at any optimisation level, within the float
 tolerances the tests state: the numbers change by float rounding only (a vmapped seed batch
-drifts 2e-4 from the seed alone after 20 updates under the flags, against < 1e-4 without).
+drifts up to 2e-4 from the seed alone after 20 updates under the flags, < 1e-4 without).
 `JAXNAV_TEST_XLA=default python -m pytest` runs the whole suite with XLA's default
 optimisation instead, as users run (about twice as long).
 """

@@ -137,7 +137,8 @@ def test_seed_batch_matches_each_seed_trained_alone(room) -> None:
     """`make_train(num_seeds=K)`: seed k of the batch is the run `init(PRNGKey(k))` alone makes,
     bit for bit until the first gradient update (env, replay, exploration), then within float32
     rounding (XLA's batched matmuls sum in another order; the drift grows slowly with training:
-    after 20 updates 2e-4 on a weight of 2.9 under the tests' fast-compile flags)."""
+    after 20 updates up to 2e-4 under the tests' fast-compile flags, on weights of 0.09 and 2.9
+    in two runs; another seed's weights differ by the init scale, about 0.1)."""
     cfg = smoke_cfg("sac").replace(warmup_steps=160)  # 20 iterations of 8 robots
     alone = make_train(cfg, maps=[room])
     batch = make_train(cfg, maps=[room], num_seeds=2)
@@ -156,6 +157,6 @@ def test_seed_batch_matches_each_seed_trained_alone(room) -> None:
         for a, b in zip(
             jax.tree_util.tree_leaves(mine), jax.tree_util.tree_leaves(runner.agent), strict=True
         ):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4)
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-3)
     with pytest.raises(ValueError, match="num_seeds"):
         make_train(cfg, maps=[room], num_seeds=0)
