@@ -17,8 +17,11 @@ Parameters: `actor` (a path, or `default` for the policy shipped with jaxnav), `
 `goal_y` (metres, odometry frame; NaN = wait for a goal message), `scan_topic` (/scan),
 `odom_topic` (/odom), `goal_topic` (/goal_pose, a geometry_msgs/PoseStamped in the odometry
 frame), `cmd_topic` (/cmd_vel), `robot_radius` (metres; 0 = the radius the actor was
-evaluated with; used by actors trained with `--env.obs-clearance`). The laser must sit at
-the robot's centre facing forward (or its scan be transformed so first).
+evaluated with; used by actors trained with `--env.obs-clearance`), `plan_topic` (empty = off;
+e.g. /plan: a nav_msgs/Path from a global planner, such as nav2's, in the odometry frame: the
+policy then heads for the point `lookahead` metres along it, 1.0 by default, and the path's end
+is the goal; `jaxnav.deploy.waypoint_on_path`). The laser must sit at the robot's centre facing
+forward (or its scan be transformed so first).
 """
 
 from __future__ import annotations
@@ -28,12 +31,17 @@ import warnings
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, Twist
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import LaserScan
 
-from jaxnav.deploy import Controller, pose_from_odometry, velocity_from_odometry
+from jaxnav.deploy import (
+    Controller,
+    pose_from_odometry,
+    velocity_from_odometry,
+    waypoint_on_path,
+)
 
 
 class NavNode(Node):
@@ -58,6 +66,11 @@ class NavNode(Node):
         self.create_subscription(LaserScan, scan_topic, self.on_scan, qos_profile_sensor_data)
         self.create_subscription(Odometry, odom_topic, self.on_odom, 10)
         self.create_subscription(PoseStamped, goal_topic, self.on_goal, 10)
+        plan_topic = self.declare_parameter("plan_topic", "").value
+        self.lookahead = float(self.declare_parameter("lookahead", 1.0).value)
+        self.plan = None  # [(x, y), ...] metres, odometry frame, or None: head for the goal
+        if plan_topic:
+            self.create_subscription(Path, plan_topic, self.on_plan, 10)
         self.cmd = self.create_publisher(Twist, cmd_topic, 10)
         self.create_timer(self.controller.period_s, self.on_timer)
         self.get_logger().info(
@@ -78,19 +91,31 @@ class NavNode(Node):
     def on_goal(self, msg: PoseStamped) -> None:
         """Take a new goal (x, y in metres, odometry frame)."""
         self.goal = (msg.pose.position.x, msg.pose.position.y)
+        self.plan = None  # a plan for the old goal no longer leads here
         self.get_logger().info(f"goal ({self.goal[0]:.2f}, {self.goal[1]:.2f}) m")
+
+    def on_plan(self, msg: Path) -> None:
+        """Take a planned path (odometry frame): waypoints come from it, its end is the goal."""
+        points = [(p.pose.position.x, p.pose.position.y) for p in msg.poses]
+        if points:
+            self.plan, self.goal = points, points[-1]
 
     def on_timer(self) -> None:
         """Publish the controller's command for the latest inputs (zero until all arrived)."""
         twist = Twist()
         if self.scan is not None and self.odom is not None and self.goal is not None:
+            pose = pose_from_odometry(self.odom)
+            waypoint = None
+            if self.plan is not None:
+                waypoint = waypoint_on_path(self.plan, pose[:2], self.lookahead)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 v, w = self.controller.command(
                     self.scan,
-                    pose_from_odometry(self.odom),
+                    pose,
                     velocity_from_odometry(self.odom),
                     self.goal,
+                    waypoint=waypoint,
                 )
             for warning in caught:  # the controller warns once per scanner problem
                 self.get_logger().warning(str(warning.message))

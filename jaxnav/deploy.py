@@ -122,6 +122,36 @@ def goal_in_robot_frame(pose: Sequence[float], goal: Sequence[float]) -> tuple[f
     return c * dx + s * dy, -s * dx + c * dy
 
 
+def waypoint_on_path(
+    path: Any, position: Sequence[float], lookahead_m: float
+) -> tuple[float, float]:
+    """The point `lookahead_m` metres along a planned path (a polyline [N, 2] of (x, y) metres
+    from start to goal, e.g. a nav2 `nav_msgs/Path`'s poses) past the path point nearest to
+    `position` (x, y); the path's last point when it ends sooner. Pass it as
+    `Controller.command(..., waypoint=...)` with the path's end as the goal."""
+    pts = np.asarray(path, np.float64).reshape(-1, 2)
+    if len(pts) == 0:
+        raise ValueError("the path has no points")
+    if not lookahead_m >= 0:
+        raise ValueError(f"lookahead_m must be >= 0, got {lookahead_m}")
+    here = np.asarray(position, np.float64)[:2]
+    seg = pts[1:] - pts[:-1]  # [N - 1, 2]
+    length = np.linalg.norm(seg, axis=1)
+    if not len(seg) or not length.any():
+        return float(pts[-1, 0]), float(pts[-1, 1])
+    # The nearest point on each segment, then the nearest of those: (segment i, fraction t).
+    t = np.clip(np.einsum("ij,ij->i", here - pts[:-1], seg) / np.maximum(length, 1e-12) ** 2, 0, 1)
+    i = int(np.argmin(np.linalg.norm(pts[:-1] + t[:, None] * seg - here, axis=1)))
+    along = np.concatenate([[0.0], np.cumsum(length)])  # path length at each point
+    target = along[i] + t[i] * length[i] + lookahead_m
+    if target >= along[-1]:
+        return float(pts[-1, 0]), float(pts[-1, 1])
+    j = int(np.searchsorted(along, target, side="right")) - 1  # the segment holding `target`
+    frac = (target - along[j]) / max(length[j], 1e-12)
+    x, y = pts[j] + frac * seg[j]
+    return float(x), float(y)
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Inclusive (first, last) index ranges of the True runs of a 1-D boolean mask."""
     padded = np.concatenate([[False], mask, [False]]).astype(np.int8)

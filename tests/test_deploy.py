@@ -411,3 +411,18 @@ def test_replay_errors(recorded, actor, tmp_path, capsys, monkeypatch) -> None:
     assert exc.value.code == 2 and "--goal" in capsys.readouterr().err
     monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)  # as if not installed
     assert "pip install 'jaxnav[deploy]'" in fails(bag)
+
+
+def test_waypoint_on_path_walks_the_lookahead_past_the_nearest_point() -> None:
+    from jaxnav.deploy import waypoint_on_path
+
+    path = [(0.0, 0.0), (4.0, 0.0), (4.0, 3.0)]  # an L: 4 m east, then 3 m north
+    assert waypoint_on_path(path, (1.0, 0.5), 2.0) == pytest.approx((3.0, 0.0))
+    assert waypoint_on_path(path, (3.5, -0.2), 1.5) == pytest.approx((4.0, 1.0))  # round it
+    assert waypoint_on_path(path, (4.2, 2.5), 2.0) == (4.0, 3.0)  # the end comes first
+    assert waypoint_on_path(path, (9.0, 9.0), 0.0) == (4.0, 3.0)  # nearest is the end
+    assert waypoint_on_path([(1.0, 2.0)], (0.0, 0.0), 1.0) == (1.0, 2.0)
+    with pytest.raises(ValueError, match="no points"):
+        waypoint_on_path([], (0.0, 0.0), 1.0)
+    with pytest.raises(ValueError, match="lookahead_m"):
+        waypoint_on_path(path, (0.0, 0.0), -1.0)
