@@ -15,7 +15,8 @@ policies under a global planner, and this module is that planner for jaxnav's ma
   inside a jitted rollout).
 
 The policy then gets the waypoint as its goal (`eval.py --guide-lookahead M`, or
-`Controller(...)(scan, waypoint)` on a robot) while success is judged at the real goal. NumPy
+`jaxnav.deploy.Controller.command(..., goal, waypoint=...)` on a robot) while success is
+judged at the real goal. NumPy
 and SciPy only: it runs where JAX does not.
 """
 
@@ -33,9 +34,9 @@ from jaxnav.maps import Map
 CLEARANCE_MARGIN_M = 0.3
 """Clearance beyond the robot's radius (metres) under which a cell's path cost rises."""
 WALL_COST = 4.0
-"""Extra cost factor of a cell that only just fits the robot, falling linearly to 0 at
-`CLEARANCE_MARGIN_M` beyond its radius: a path takes a detour of up to this factor to keep off
-the walls."""
+"""Extra cost per metre of a cell that only just fits the robot (its metre costs 1 + WALL_COST),
+falling linearly to 0 at `CLEARANCE_MARGIN_M` beyond the radius: a path near the walls counts
+up to five times its length, so paths keep off the walls where there is room."""
 
 SIGHT_MARGIN_M = 0.05
 """Clearance beyond the robot's radius (metres) that a straight run to a waypoint keeps."""
