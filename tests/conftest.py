@@ -10,7 +10,9 @@ tests check (equalities of jit and eager, vmap and loops, NumPy and JAX, resumed
 runs, seed batches and seeds alone) holds at any optimisation level, within the float
 tolerances the tests state: the numbers change by float rounding only (a vmapped seed batch
 drifts up to 2e-4 from the seed alone after 20 updates under the flags, < 1e-4 without).
-`JAXNAV_TEST_XLA=default python -m pytest` runs the whole suite with XLA's default
+The one test bound by execution rather than compilation, the end-to-end learning check of
+`test_learning.py`, runs its training in a subprocess without the flags (they made it 3x
+slower). `JAXNAV_TEST_XLA=default python -m pytest` runs the whole suite with XLA's default
 optimisation instead, as users run (about twice as long).
 """
 
