@@ -180,3 +180,13 @@ def test_the_stacked_past_frames_hold_the_waypoints_too():
         for k in (1, 2):
             np.testing.assert_array_equal(frames[t, k], frames[max(t - k, 0), 0])
     assert frames[0, 0, 1] > 0.25  # the first waypoint lies up and left of the goal's bearing 0
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_an_impossible_lookahead_is_refused_naming_the_flag(bad):
+    from jaxnav.config import ConfigError, EvalConfig
+
+    with pytest.raises(ConfigError, match="--guide-lookahead must be >= 0 metres"):
+        EvalConfig(actor="default", map=("maps/test_1.yaml",), guide_lookahead=bad)
+    with pytest.raises(ValueError, match="lookahead_m must be > 0"):
+        WaypointTable.build(door_map(), (7.0, 2.0), 0.175, lookahead_m=0.0)
