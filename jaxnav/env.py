@@ -123,18 +123,31 @@ class NavEnv:
         stride = self.cfg.history_stride
         return jnp.concatenate([frame, history[stride - 1 :: stride].reshape(-1)])
 
+    def first_history(self, frame: jax.Array) -> jax.Array | None:
+        """A fresh episode's history [history_steps, frame_dim]: its first observation `frame`
+        in every place; None without `obs_history`."""
+        if not self.cfg.history_steps:
+            return None
+        return jnp.broadcast_to(frame, (self.cfg.history_steps, self.cfg.frame_dim))
+
+    def push(self, frame: jax.Array, history: jax.Array | None) -> jax.Array | None:
+        """The history after a step: the observation `frame` of the state stepped from joins at
+        the front, the oldest leaves; None stays None."""
+        if history is None:
+            return None
+        return jnp.concatenate([frame[None], history[:-1]])
+
     def _first_history(self, state: EnvState, params: EnvParams) -> jax.Array | None:
         """A fresh episode's history: its first observation in every place, or None."""
         if not self.cfg.history_steps:
             return None
-        shape = (self.cfg.history_steps, self.cfg.frame_dim)
-        return jnp.broadcast_to(self._frame(state, params), shape)
+        return self.first_history(self._frame(state, params))
 
     def _pushed_history(self, state: EnvState, params: EnvParams) -> jax.Array | None:
         """The history after a step from `state`: its own observation joins at the front."""
         if state.history is None:
             return None
-        return jnp.concatenate([self._frame(state, params)[None], state.history[:-1]])
+        return self.push(self._frame(state, params), state.history)
 
     def _observe(self, pose, goal, velocity, lidar_min, params, radius=None) -> jax.Array:
         """One observation [frame_dim]: the head, then the LiDAR's group minima over R, or

@@ -337,11 +337,10 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
             i = c["i"]
             running = c["outcome"] == 0
             seen, past = c["obs"], c["past"]
-            if guide is not None:
+            if guide is not None:  # the env's stack and push, of the guided frames
                 frame = guided_frames(c["state"])
-                seen = jax.vmap(env.stack)(frame, past) if past is not None else frame
-                if past is not None:
-                    past = jnp.concatenate([frame[:, None], past[:, :-1]], axis=1)
+                seen = jax.vmap(env.stack)(frame, past)
+                past = jax.vmap(env.push)(frame, past)
             raw = policy_fn(seen) if policy_params is None else policy_fn(policy_params, seen)
             action = jnp.asarray(raw, jnp.float32).reshape(n, 2)
             step_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(k_run, i)
@@ -370,8 +369,8 @@ def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Cal
             )
 
         past = None  # the guided past frames [n, history_steps, frame_dim], newest first
-        if guide is not None and cfg.history_steps:
-            past = jnp.broadcast_to(guided_frames(state)[:, None], state.history.shape)
+        if guide is not None:
+            past = jax.vmap(env.first_history)(guided_frames(state))
         init = dict(
             i=jnp.zeros((), jnp.int32),
             obs=obs,
