@@ -287,6 +287,28 @@ def guide_tables(map_: Map, pairs: np.ndarray, radius_m: float, lookahead_m: flo
     }
 
 
+def padded_guides(guides: list[dict | None]) -> list[dict | None]:
+    """The maps' `guide_tables` padded to one table shape [U, H, W] (the largest of each) so
+    that one compiled rollout serves every map: flat cell indices re-encoded for the padded
+    width, the padding repeating each table's edge (a lookup beyond a map's grid reads its
+    nearest cell, as the clip into the unpadded table did)."""
+    shapes = [g["table"].shape for g in guides if g is not None]
+    if not shapes:
+        return guides
+    u, h, w = (max(dims) for dims in zip(*shapes, strict=True))
+    out = []
+    for g in guides:
+        if g is None:
+            out.append(None)
+            continue
+        table = g["table"]
+        gu, gh, gw = table.shape
+        flat = (table // gw) * w + table % gw
+        pad = ((0, u - gu), (0, h - gh), (0, w - gw))
+        out.append(dict(g, table=np.pad(flat, pad, mode="edge").astype(np.int32)))
+    return out
+
+
 def make_rollout(env: NavEnv, policy_fn: PolicyFn, record_paths: int = 0) -> Callable:
     """Jitted `(params, map_id, starts [T, 2], goals [T, 2], keys [T, 2], policy_params=None,
     guide=None) -> device results`; with `policy_params`, the policy is called as
@@ -624,10 +646,14 @@ class Evaluator:
         if not guide_lookahead >= 0:
             raise ValueError(f"guide_lookahead must be >= 0 metres, got {guide_lookahead}")
         self.guide_lookahead = float(guide_lookahead)
-        self.guides = [  # the pairs the trials use: trial t takes pair t mod P
-            guide_tables(m, p[:trials], cfg.radius, guide_lookahead) if guide_lookahead else None
-            for m, p in zip(loaded, self.pairs, strict=True)
-        ]
+        self.guides = padded_guides(  # the pairs the trials use: trial t takes pair t mod P
+            [
+                guide_tables(m, p[:trials], cfg.radius, guide_lookahead)
+                if guide_lookahead
+                else None
+                for m, p in zip(loaded, self.pairs, strict=True)
+            ]
+        )
 
     def __call__(self, policy_params=None) -> dict[str, EvalRecord]:
         """{stem: EvalRecord} for the policy with these weights."""

@@ -162,6 +162,20 @@ def test_the_guided_rollout_gets_round_the_wall():
     assert "guide_lookahead_m" not in plain["door"]
 
 
+def test_maps_of_different_sizes_share_one_compiled_guided_rollout():
+    small = Map(walled(6.0, 4.0), RES, (0.0, 0.0), "small")
+    pairs = [PAIRS[0], np.array([[[1.0, 1.0], [5.0, 3.0]], [[5.0, 1.0], [1.0, 3.0]]])]
+    cfg = EVAL_ENV.replace(max_steps=300)
+    both = Evaluator(
+        head_for_goal, [door_map(), small], cfg, trials=4, pairs=pairs, guide_lookahead=1
+    )
+    records = both()
+    assert both.rollout._cache_size() == 1
+    alone = Evaluator(head_for_goal, [small], cfg, trials=4, pairs=pairs[1:], guide_lookahead=1)
+    assert records["small"]["per_pair"] == alone()["small"]["per_pair"]  # padding changes nothing
+    assert records["door"]["success_rate"] == 1.0
+
+
 def test_the_stacked_past_frames_hold_the_waypoints_too():
     """With a history, frame k of the observation at step t is frame 0 of step t - k (the
     first one repeated before the start), as on a robot whose stack got the waypoints."""
